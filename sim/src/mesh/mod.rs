@@ -1,0 +1,5 @@
+//! The airway lumen mesh.
+
+mod trimesh;
+
+pub use trimesh::TriMesh;

@@ -1,0 +1,1 @@
+//! Shared helpers for bronchosim's cross-crate integration tests (see `tests.rs`).

@@ -1,0 +1,2 @@
+//! bronchosim's cross-crate integration tests: one binary, one module per topic, to keep
+//! link time low.
