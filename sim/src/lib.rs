@@ -12,6 +12,9 @@
 //!
 
 pub mod anatomy;
-pub mod seed;
+pub mod camera;
 pub mod mesh;
 pub mod pose;
+pub mod raycast;
+pub mod render;
+pub mod seed;

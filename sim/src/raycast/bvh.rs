@@ -1,0 +1,352 @@
+//! The bounding volume hierarchy: SAH-binned build and the flattened, GPU-uploadable layout.
+
+use glam::Vec3;
+
+use super::RaycastError;
+use crate::mesh::TriMesh;
+
+/// One BVH node, 32 bytes, `#[repr(C)]` plain `f32`/`u32` so that the node array can be uploaded
+/// to a GPU storage buffer as-is. In WGSL it is
+/// `struct BvhNode { min: vec3<f32>, left_or_first: u32, max: vec3<f32>, count: u32 }`
+/// (each `vec3<f32>` followed by a `u32` packs into 16 bytes, so the offsets agree).
+///
+/// - Internal node (`count == 0`): the children are nodes `left_or_first` and
+///   `left_or_first + 1` (siblings are always adjacent).
+/// - Leaf (`count > 0`): triangles `left_or_first .. left_or_first + count` of
+///   [`Bvh::triangles`].
+///
+/// Node 0 is the root and bounds the whole mesh.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct BvhNode {
+    /// Lower corner of the node's box, world millimetres.
+    pub min: [f32; 3],
+    /// First child (internal) or first triangle (leaf).
+    pub left_or_first: u32,
+    /// Upper corner of the node's box, world millimetres.
+    pub max: [f32; 3],
+    /// Number of triangles for a leaf; 0 for an internal node.
+    pub count: u32,
+}
+
+impl BvhNode {
+    /// True for a leaf.
+    pub fn is_leaf(&self) -> bool {
+        self.count > 0
+    }
+}
+
+/// One triangle in BVH leaf order, 48 bytes, `#[repr(C)]`: its three corners (in the mesh's
+/// winding order, so the barycentrics of a hit refer to `mesh.triangles[triangle]`'s corners)
+/// and its index in the source mesh. In WGSL: `struct BvhTriangle { v0: vec3<f32>, triangle: u32,
+/// v1: vec3<f32>, pad1: u32, v2: vec3<f32>, pad2: u32 }`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct BvhTriangle {
+    /// First corner, world millimetres.
+    pub v0: [f32; 3],
+    /// Index of the triangle in the source [`TriMesh::triangles`].
+    pub triangle: u32,
+    /// Second corner.
+    pub v1: [f32; 3],
+    /// Padding to 16 bytes (always 0).
+    pub pad1: u32,
+    /// Third corner.
+    pub v2: [f32; 3],
+    /// Padding to 16 bytes (always 0).
+    pub pad2: u32,
+}
+
+/// A bounding volume hierarchy over a triangle mesh, flattened into two arrays; see
+/// [`BvhNode`] and [`BvhTriangle`] for the layout. The build is deterministic: the same mesh
+/// gives the same arrays, bit for bit.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Bvh {
+    /// Nodes, root first; siblings adjacent.
+    pub nodes: Vec<BvhNode>,
+    /// Triangles in leaf order.
+    pub triangles: Vec<BvhTriangle>,
+    /// Longest root-to-leaf path, in edges (at most [`MAX_DEPTH`]).
+    pub depth: u32,
+}
+
+/// The deepest tree the build makes, so that traversal stacks of `MAX_DEPTH + 1` entries never
+/// overflow: below `MEDIAN_DEPTH` the build splits by SAH, deeper it halves the triangle range,
+/// which reaches single triangles within 32 more levels for any `u32` count.
+pub const MAX_DEPTH: u32 = 95;
+const MEDIAN_DEPTH: u32 = 60;
+
+/// SAH bins per axis.
+const BINS: usize = 16;
+/// Leaves never hold more triangles than this (the SAH decides below it).
+const MAX_LEAF: u32 = 8;
+/// SAH cost of one node traversal relative to one triangle test.
+const TRAVERSAL_COST: f32 = 1.0;
+
+#[derive(Clone, Copy)]
+struct Aabb {
+    min: Vec3,
+    max: Vec3,
+}
+
+impl Aabb {
+    const EMPTY: Aabb = Aabb {
+        min: Vec3::splat(f32::INFINITY),
+        max: Vec3::splat(f32::NEG_INFINITY),
+    };
+
+    fn grow(&mut self, other: &Aabb) {
+        self.min = self.min.min(other.min);
+        self.max = self.max.max(other.max);
+    }
+
+    fn grow_point(&mut self, p: Vec3) {
+        self.min = self.min.min(p);
+        self.max = self.max.max(p);
+    }
+
+    /// Half the surface area (the SAH only compares ratios); 0 for an empty box.
+    fn half_area(&self) -> f32 {
+        let e = self.max - self.min;
+        if e.x < 0.0 || e.y < 0.0 || e.z < 0.0 {
+            return 0.0;
+        }
+        e.x * e.y + e.y * e.z + e.z * e.x
+    }
+}
+
+struct BuildTask {
+    node: usize,
+    start: usize,
+    count: usize,
+    depth: u32,
+}
+
+impl Bvh {
+    /// Builds the hierarchy with a binned surface-area heuristic (16 bins on each axis).
+    ///
+    /// Rejects an empty mesh, indices past the vertex array and non-finite positions.
+    pub fn new(mesh: &TriMesh) -> Result<Bvh, RaycastError> {
+        if mesh.triangles.is_empty() {
+            return Err(RaycastError::EmptyMesh);
+        }
+        if mesh.triangles.len() > (u32::MAX / 2) as usize {
+            return Err(RaycastError::TooManyTriangles {
+                count: mesh.triangles.len(),
+            });
+        }
+        if let Some((vertex, p)) = mesh
+            .positions_mm
+            .iter()
+            .enumerate()
+            .find(|(_, p)| !p.is_finite())
+        {
+            return Err(RaycastError::NonFiniteVertex {
+                vertex,
+                value: format!("{p}"),
+            });
+        }
+        let vertex_count = mesh.positions_mm.len();
+        let mut corners = Vec::with_capacity(mesh.triangles.len());
+        for (triangle, tri) in mesh.triangles.iter().enumerate() {
+            if let Some(&index) = tri.iter().find(|&&i| i as usize >= vertex_count) {
+                return Err(RaycastError::IndexOutOfRange {
+                    triangle,
+                    index,
+                    vertex_count,
+                });
+            }
+            corners.push(tri.map(|i| mesh.positions_mm[i as usize]));
+        }
+        Ok(Self::from_corners(&corners))
+    }
+
+    fn from_corners(corners: &[[Vec3; 3]]) -> Bvh {
+        let n = corners.len();
+        let boxes: Vec<Aabb> = corners
+            .iter()
+            .map(|c| Aabb {
+                min: c[0].min(c[1]).min(c[2]),
+                max: c[0].max(c[1]).max(c[2]),
+            })
+            .collect();
+        let centroids: Vec<Vec3> = boxes.iter().map(|b| (b.min + b.max) * 0.5).collect();
+        let mut order: Vec<u32> = (0..n as u32).collect();
+        let mut nodes = Vec::with_capacity(2 * n);
+        nodes.push(BvhNode::default());
+        let mut depth_max = 0;
+        let mut stack = vec![BuildTask {
+            node: 0,
+            start: 0,
+            count: n,
+            depth: 0,
+        }];
+        while let Some(task) = stack.pop() {
+            depth_max = depth_max.max(task.depth);
+            let range = task.start..task.start + task.count;
+            let mut bounds = Aabb::EMPTY;
+            let mut cbounds = Aabb::EMPTY;
+            for &i in &order[range.clone()] {
+                bounds.grow(&boxes[i as usize]);
+                cbounds.grow_point(centroids[i as usize]);
+            }
+            let node = &mut nodes[task.node];
+            node.min = bounds.min.to_array();
+            node.max = bounds.max.to_array();
+            node.left_or_first = task.start as u32;
+            node.count = task.count as u32;
+            if task.count == 1 {
+                continue;
+            }
+
+            let split = if task.depth < MEDIAN_DEPTH {
+                sah_split(&order[range.clone()], &boxes, &centroids, &cbounds, &bounds)
+            } else {
+                None
+            };
+            let left_count = match split {
+                Some((axis, bin, cost)) => {
+                    let leaf_cost = task.count as f32 * bounds.half_area();
+                    if cost >= leaf_cost && task.count as u32 <= MAX_LEAF {
+                        continue;
+                    }
+                    let slice = &mut order[range.clone()];
+                    let k = partition(slice, |i| {
+                        bin_of(centroids[i as usize], &cbounds, axis) < bin
+                    });
+                    if k == 0 || k == task.count {
+                        task.count / 2
+                    } else {
+                        k
+                    }
+                }
+                None => {
+                    // All centroids coincide (or the tree is deep): halve the range as it is.
+                    if task.count as u32 <= MAX_LEAF && task.depth < MEDIAN_DEPTH {
+                        continue;
+                    }
+                    task.count / 2
+                }
+            };
+            let left = nodes.len();
+            nodes[task.node].left_or_first = left as u32;
+            nodes[task.node].count = 0;
+            nodes.push(BvhNode::default());
+            nodes.push(BvhNode::default());
+            // Right pushed first so the left subtree is built (and laid out) first.
+            stack.push(BuildTask {
+                node: left + 1,
+                start: task.start + left_count,
+                count: task.count - left_count,
+                depth: task.depth + 1,
+            });
+            stack.push(BuildTask {
+                node: left,
+                start: task.start,
+                count: left_count,
+                depth: task.depth + 1,
+            });
+        }
+        let triangles = order
+            .iter()
+            .map(|&i| {
+                let [a, b, c] = corners[i as usize];
+                BvhTriangle {
+                    v0: a.to_array(),
+                    triangle: i,
+                    v1: b.to_array(),
+                    pad1: 0,
+                    v2: c.to_array(),
+                    pad2: 0,
+                }
+            })
+            .collect();
+        Bvh {
+            nodes,
+            triangles,
+            depth: depth_max,
+        }
+    }
+
+    /// Lower and upper corners of the whole mesh, world millimetres.
+    pub fn bounds_mm(&self) -> (Vec3, Vec3) {
+        let root = self.nodes[0];
+        (Vec3::from_array(root.min), Vec3::from_array(root.max))
+    }
+}
+
+/// The bin of a centroid along `axis`; the same function sorts and partitions, so both agree.
+#[inline]
+fn bin_of(c: Vec3, cbounds: &Aabb, axis: usize) -> usize {
+    let lo = cbounds.min[axis];
+    let extent = cbounds.max[axis] - lo;
+    let b = ((c[axis] - lo) * (BINS as f32 / extent)) as usize;
+    b.min(BINS - 1)
+}
+
+/// Best `(axis, first right bin, SAH cost)` over all axes, or `None` when every centroid
+/// coincides. Cost = traversal·A(parent) + Σ N_side·A(side), in half-areas.
+fn sah_split(
+    items: &[u32],
+    boxes: &[Aabb],
+    centroids: &[Vec3],
+    cbounds: &Aabb,
+    bounds: &Aabb,
+) -> Option<(usize, usize, f32)> {
+    let mut best: Option<(usize, usize, f32)> = None;
+    for axis in 0..3 {
+        let extent = cbounds.max[axis] - cbounds.min[axis];
+        if extent.is_nan() || extent <= 0.0 {
+            continue;
+        }
+        let mut bin_boxes = [Aabb::EMPTY; BINS];
+        let mut bin_counts = [0u32; BINS];
+        for &i in items {
+            let b = bin_of(centroids[i as usize], cbounds, axis);
+            bin_boxes[b].grow(&boxes[i as usize]);
+            bin_counts[b] += 1;
+        }
+        // Sweep from the right: right_cost[k] for the planes between bins k-1 and k.
+        let mut right_cost = [0f32; BINS];
+        let mut acc = Aabb::EMPTY;
+        let mut count = 0u32;
+        for k in (1..BINS).rev() {
+            acc.grow(&bin_boxes[k]);
+            count += bin_counts[k];
+            right_cost[k] = if count > 0 {
+                count as f32 * acc.half_area()
+            } else {
+                f32::INFINITY
+            };
+        }
+        let mut acc = Aabb::EMPTY;
+        let mut count = 0u32;
+        for k in 1..BINS {
+            acc.grow(&bin_boxes[k - 1]);
+            count += bin_counts[k - 1];
+            if count == 0 {
+                continue;
+            }
+            let cost = TRAVERSAL_COST * bounds.half_area()
+                + count as f32 * acc.half_area()
+                + right_cost[k];
+            if cost.is_finite() && best.is_none_or(|(_, _, c)| cost < c) {
+                best = Some((axis, k, cost));
+            }
+        }
+    }
+    best
+}
+
+/// Stable-order-independent in-place partition: moves the items for which `left` holds to the
+/// front and returns how many there are. Deterministic (a fixed sequence of swaps).
+fn partition(items: &mut [u32], left: impl Fn(u32) -> bool) -> usize {
+    let mut k = 0;
+    for j in 0..items.len() {
+        if left(items[j]) {
+            items.swap(k, j);
+            k += 1;
+        }
+    }
+    k
+}

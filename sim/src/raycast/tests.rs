@@ -1,0 +1,240 @@
+//! BVH tests: layout invariants, agreement with brute force, exactness on analytic prisms.
+
+use glam::Vec3;
+use rand::Rng;
+
+use super::shapes::{closed_cylinder, closed_cylinder_exit, tube_network};
+use super::*;
+use crate::mesh::TriMesh;
+use crate::seed;
+
+fn random_unit(rng: &mut impl Rng) -> Vec3 {
+    loop {
+        let v = Vec3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+        );
+        if let Some(u) = v.try_normalize().filter(|_| v.length() <= 1.0) {
+            return u;
+        }
+    }
+}
+
+/// The closest hit by testing every triangle (the reference for the BVH).
+fn brute_force(mesh: &TriMesh, origin: Vec3, dir: Vec3, t_max: f32) -> Option<(f32, u32)> {
+    let ray = triangle::WatertightRay::new(origin, dir);
+    let mut best: Option<(f32, u32)> = None;
+    for t in 0..mesh.triangle_count() {
+        let [a, b, c] = mesh.triangle_positions(t);
+        let limit = best.map_or(t_max, |b| b.0);
+        if let Some(h) = ray.intersect(a, b, c, 0.0, limit) {
+            best = Some((h.t, t as u32));
+        }
+    }
+    best
+}
+
+#[test]
+fn layout_is_gpu_plain() {
+    assert_eq!(std::mem::size_of::<BvhNode>(), 32);
+    assert_eq!(std::mem::size_of::<BvhTriangle>(), 48);
+    assert_eq!(std::mem::align_of::<BvhNode>(), 4);
+}
+
+#[test]
+fn tree_invariants_hold() {
+    let mesh = tube_network(9.0, 60.0, 4, 24, 0.5);
+    let bvh = Bvh::new(&mesh).expect("builds");
+    assert_eq!(bvh.triangles.len(), mesh.triangle_count());
+    // Every source triangle appears exactly once, with its corners.
+    let mut seen = vec![false; mesh.triangle_count()];
+    for t in &bvh.triangles {
+        assert!(!seen[t.triangle as usize]);
+        seen[t.triangle as usize] = true;
+        let [a, b, c] = mesh.triangle_positions(t.triangle as usize);
+        assert_eq!(
+            [t.v0, t.v1, t.v2],
+            [a.to_array(), b.to_array(), c.to_array()]
+        );
+    }
+    assert!(seen.iter().all(|&s| s));
+    // Children lie in their parents; leaves bound their triangles; every leaf range is covered
+    // once.
+    let mut covered = 0usize;
+    let mut stack = vec![0usize];
+    let inside = |n: &BvhNode, p: [f32; 3]| (0..3).all(|k| n.min[k] <= p[k] && p[k] <= n.max[k]);
+    while let Some(i) = stack.pop() {
+        let n = bvh.nodes[i];
+        if n.is_leaf() {
+            assert!(n.count <= 8);
+            covered += n.count as usize;
+            for t in &bvh.triangles[n.left_or_first as usize..(n.left_or_first + n.count) as usize]
+            {
+                assert!(inside(&n, t.v0) && inside(&n, t.v1) && inside(&n, t.v2));
+            }
+        } else {
+            for c in [n.left_or_first as usize, n.left_or_first as usize + 1] {
+                assert!(inside(&n, bvh.nodes[c].min) && inside(&n, bvh.nodes[c].max));
+                stack.push(c);
+            }
+        }
+    }
+    assert_eq!(covered, mesh.triangle_count());
+    assert!(bvh.depth <= MAX_DEPTH);
+    // Deterministic build.
+    assert_eq!(Bvh::new(&mesh).expect("builds"), bvh);
+}
+
+#[test]
+fn intersect_agrees_with_brute_force() {
+    let mesh = tube_network(9.0, 60.0, 4, 24, 0.5);
+    let bvh = Bvh::new(&mesh).expect("builds");
+    let (lo, hi) = bvh.bounds_mm();
+    let mut rng = seed::stream(1, "test.raycast.brute", 0);
+    let mut hits = 0;
+    for _ in 0..4000 {
+        let origin = Vec3::new(
+            rng.random_range(lo.x..hi.x),
+            rng.random_range(lo.y..hi.y),
+            rng.random_range(lo.z..hi.z),
+        );
+        let dir = random_unit(&mut rng);
+        let t_max = rng.random_range(10.0..200.0);
+        let expected = brute_force(&mesh, origin, dir, t_max);
+        let got = bvh.intersect(origin, dir, t_max);
+        match (expected, got) {
+            (None, None) => {}
+            (Some((t, _)), Some(h)) => {
+                hits += 1;
+                // Same distance (the triangle may differ only on an exact tie).
+                assert_eq!(t, h.t_mm);
+                let [a, b, c] = mesh.triangle_positions(h.triangle as usize);
+                let p = a * (1.0 - h.u - h.v) + b * h.u + c * h.v;
+                assert!((p - (origin + dir * h.t_mm)).length() < 1e-3);
+            }
+            other => panic!("brute force and BVH disagree: {other:?}"),
+        }
+        assert_eq!(bvh.occluded(origin, dir, t_max), expected.is_some());
+    }
+    assert!(hits > 400, "{hits} hits: the test should exercise hits");
+}
+
+#[test]
+fn cylinder_hits_are_exact() {
+    let (r, len, seg) = (8.0, 60.0, 48);
+    let mesh = closed_cylinder(r, len, seg, 30, 0);
+    let bvh = Bvh::new(&mesh).expect("builds");
+    let mut rng = seed::stream(1, "test.raycast.cylinder", 0);
+    let mut worst = 0.0f64;
+    for _ in 0..5000 {
+        let a = rng.random_range(0.0..std::f32::consts::TAU);
+        let rad = rng.random_range(0.0..0.9 * r);
+        let origin = Vec3::new(
+            rad * a.cos(),
+            rad * a.sin(),
+            rng.random_range(1.0..len - 1.0),
+        );
+        let dir = random_unit(&mut rng);
+        let exact = closed_cylinder_exit(r, len, seg, origin, dir).expect("exits");
+        let hit = bvh
+            .intersect(origin, dir, 1e4)
+            .expect("a closed cylinder is hit from inside");
+        worst = worst.max((f64::from(hit.t_mm) - exact).abs());
+        assert!(bvh.inside(origin));
+    }
+    assert!(worst < 1e-3, "worst error {worst} mm");
+}
+
+#[test]
+fn inside_outside() {
+    let mesh = closed_cylinder(5.0, 20.0, 16, 4, 0);
+    let bvh = Bvh::new(&mesh).expect("builds");
+    assert!(bvh.inside(Vec3::new(0.0, 0.0, 10.0)));
+    assert!(bvh.inside(Vec3::new(4.0, 0.0, 0.5)));
+    assert!(!bvh.inside(Vec3::new(6.0, 0.0, 10.0)));
+    assert!(!bvh.inside(Vec3::new(0.0, 0.0, 21.0)));
+    assert!(!bvh.inside(Vec3::new(0.0, 0.0, -0.5)));
+    // On the axis, exactly through vertices of the cap fans: the vote still holds.
+    assert!(bvh.inside(Vec3::new(0.0, 0.0, 0.001)));
+}
+
+#[test]
+fn closest_point_agrees_with_brute_force() {
+    let mesh = tube_network(9.0, 40.0, 3, 16, 0.5);
+    let bvh = Bvh::new(&mesh).expect("builds");
+    let (lo, hi) = bvh.bounds_mm();
+    let mut rng = seed::stream(1, "test.raycast.closest", 0);
+    for _ in 0..300 {
+        let p = Vec3::new(
+            rng.random_range(lo.x - 5.0..hi.x + 5.0),
+            rng.random_range(lo.y - 5.0..hi.y + 5.0),
+            rng.random_range(lo.z - 5.0..hi.z + 5.0),
+        );
+        let mut best = f32::INFINITY;
+        for t in 0..mesh.triangle_count() {
+            let [a, b, c] = mesh.triangle_positions(t);
+            best = best.min(triangle::closest_point_on_triangle(p, a, b, c).distance(p));
+        }
+        let got = bvh.closest_point(p);
+        assert!(
+            (got.distance_mm - best).abs() < 1e-5,
+            "{} vs {best}",
+            got.distance_mm
+        );
+        assert!((got.point_mm.distance(p) - got.distance_mm).abs() < 1e-4);
+        let [a, b, c] = mesh.triangle_positions(got.triangle as usize);
+        let on = triangle::closest_point_on_triangle(got.point_mm, a, b, c);
+        assert!(
+            on.distance(got.point_mm) < 1e-4,
+            "the point lies on its triangle"
+        );
+    }
+}
+
+#[test]
+fn closest_point_on_cylinder_is_the_wall() {
+    let mesh = closed_cylinder(5.0, 40.0, 64, 8, 0);
+    let bvh = Bvh::new(&mesh).expect("builds");
+    let cp = bvh.closest_point(Vec3::new(1.0, 0.0, 20.0));
+    // A vertex sits at angle 0; the facet planes either side have normals at ±π/64 and apothem
+    // R·cos(π/64), so the distance from (1, 0) is (R − 1)·cos(π/64), foot inside the facet.
+    let expected = 4.0 * (std::f32::consts::PI / 64.0).cos();
+    assert!((cp.distance_mm - expected).abs() < 1e-4, "{cp:?}");
+}
+
+#[test]
+fn bad_meshes_are_rejected() {
+    assert!(matches!(
+        Bvh::new(&TriMesh::default()),
+        Err(RaycastError::EmptyMesh)
+    ));
+    let mut mesh = closed_cylinder(1.0, 1.0, 3, 1, 0);
+    mesh.triangles[2] = [0, 1, 999];
+    let err = Bvh::new(&mesh).expect_err("bad index");
+    assert!(err.to_string().contains("999"), "{err}");
+    let mut mesh = closed_cylinder(1.0, 1.0, 3, 1, 0);
+    mesh.positions_mm[1].y = f32::NAN;
+    assert!(matches!(
+        Bvh::new(&mesh),
+        Err(RaycastError::NonFiniteVertex { vertex: 1, .. })
+    ));
+}
+
+#[test]
+fn degenerate_rays_miss() {
+    let bvh = Bvh::new(&closed_cylinder(5.0, 20.0, 16, 4, 0)).expect("builds");
+    let o = Vec3::new(0.0, 0.0, 10.0);
+    assert!(bvh.intersect(o, Vec3::ZERO, 100.0).is_none());
+    assert!(bvh.intersect(Vec3::NAN, Vec3::Z, 100.0).is_none());
+    assert!(!bvh.occluded(o, Vec3::ZERO, 100.0));
+    // Axis-aligned rays (zero direction components) still hit.
+    for d in [Vec3::X, -Vec3::Y, Vec3::Z, -Vec3::Z] {
+        assert!(bvh.intersect(o, d, 100.0).is_some(), "{d}");
+    }
+    // t_max and t_min limits.
+    assert!(bvh.intersect(o, Vec3::Z, 9.9).is_none());
+    let far = bvh.intersect_range(o, Vec3::Z, 0.0, 100.0).expect("hit");
+    assert!((far.t_mm - 10.0).abs() < 1e-5);
+    assert!(bvh.intersect_range(o, Vec3::Z, 10.5, 100.0).is_none());
+}

@@ -1,0 +1,227 @@
+//! Per-triangle geometry: the watertight ray/triangle test and the closest point on a triangle.
+
+use glam::Vec3;
+
+/// A ray prepared for the watertight test of Woop, Benthin and Wald (2013), "Watertight
+/// Ray/Triangle Intersection", JCGT 2(1): the axis permutation and shear that map the ray to +z.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct WatertightRay {
+    pub origin: Vec3,
+    kx: usize,
+    ky: usize,
+    kz: usize,
+    sx: f32,
+    sy: f32,
+    sz: f32,
+}
+
+/// A hit of one triangle: distance along the (unit or not) direction and the barycentric weights
+/// of the second and third corners.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct TriangleHit {
+    pub t: f32,
+    pub u: f32,
+    pub v: f32,
+}
+
+impl WatertightRay {
+    /// Prepares `origin + t·dir`; `dir` need not be unit length but must not be zero.
+    pub fn new(origin: Vec3, dir: Vec3) -> Self {
+        let a = dir.abs();
+        // kz: the dimension where the direction is largest.
+        let kz = if a.x >= a.y && a.x >= a.z {
+            0
+        } else if a.y >= a.z {
+            1
+        } else {
+            2
+        };
+        let mut kx = (kz + 1) % 3;
+        let mut ky = (kx + 1) % 3;
+        // Swap to keep the winding (and so the sign of the determinant) consistent.
+        if dir[kz] < 0.0 {
+            std::mem::swap(&mut kx, &mut ky);
+        }
+        Self {
+            origin,
+            kx,
+            ky,
+            kz,
+            sx: dir[kx] / dir[kz],
+            sy: dir[ky] / dir[kz],
+            sz: 1.0 / dir[kz],
+        }
+    }
+
+    /// Intersects the triangle `(a, b, c)` (either side), accepting `t` in `(t_min, t_max)`.
+    /// Edges and vertices shared by two triangles are never missed by both (the test is
+    /// watertight); a ray exactly through a shared edge may report both.
+    #[inline]
+    pub fn intersect(
+        &self,
+        a: Vec3,
+        b: Vec3,
+        c: Vec3,
+        t_min: f32,
+        t_max: f32,
+    ) -> Option<TriangleHit> {
+        let (kx, ky, kz) = (self.kx, self.ky, self.kz);
+        let a = a - self.origin;
+        let b = b - self.origin;
+        let c = c - self.origin;
+        let ax = a[kx] - self.sx * a[kz];
+        let ay = a[ky] - self.sy * a[kz];
+        let bx = b[kx] - self.sx * b[kz];
+        let by = b[ky] - self.sy * b[kz];
+        let cx = c[kx] - self.sx * c[kz];
+        let cy = c[ky] - self.sy * c[kz];
+        let mut e_u = cx * by - cy * bx;
+        let mut e_v = ax * cy - ay * cx;
+        let mut e_w = bx * ay - by * ax;
+        // On an edge in f32: redo the edge functions in f64 so the decision is exact enough.
+        if e_u == 0.0 || e_v == 0.0 || e_w == 0.0 {
+            e_u = (f64::from(cx) * f64::from(by) - f64::from(cy) * f64::from(bx)) as f32;
+            e_v = (f64::from(ax) * f64::from(cy) - f64::from(ay) * f64::from(cx)) as f32;
+            e_w = (f64::from(bx) * f64::from(ay) - f64::from(by) * f64::from(ax)) as f32;
+        }
+        if (e_u < 0.0 || e_v < 0.0 || e_w < 0.0) && (e_u > 0.0 || e_v > 0.0 || e_w > 0.0) {
+            return None;
+        }
+        let det = e_u + e_v + e_w;
+        if det == 0.0 {
+            return None;
+        }
+        let az = self.sz * a[kz];
+        let bz = self.sz * b[kz];
+        let cz = self.sz * c[kz];
+        let t_scaled = e_u * az + e_v * bz + e_w * cz;
+        // Compare t·det against the range without dividing (sign-aware).
+        if det > 0.0 {
+            if t_scaled <= t_min * det || t_scaled >= t_max * det {
+                return None;
+            }
+        } else if t_scaled >= t_min * det || t_scaled <= t_max * det {
+            return None;
+        }
+        let inv_det = 1.0 / det;
+        Some(TriangleHit {
+            t: t_scaled * inv_det,
+            u: e_v * inv_det,
+            v: e_w * inv_det,
+        })
+    }
+}
+
+/// The point of triangle `(a, b, c)` closest to `p` (Ericson, *Real-Time Collision Detection*,
+/// 5.1.5), by Voronoi regions so that degenerate triangles still give a point on them.
+pub(crate) fn closest_point_on_triangle(p: Vec3, a: Vec3, b: Vec3, c: Vec3) -> Vec3 {
+    let ab = b - a;
+    let ac = c - a;
+    let ap = p - a;
+    let d1 = ab.dot(ap);
+    let d2 = ac.dot(ap);
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return a;
+    }
+    let bp = p - b;
+    let d3 = ab.dot(bp);
+    let d4 = ac.dot(bp);
+    if d3 >= 0.0 && d4 <= d3 {
+        return b;
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        let denom = d1 - d3;
+        let v = if denom > 0.0 { d1 / denom } else { 0.0 };
+        return a + ab * v;
+    }
+    let cp = p - c;
+    let d5 = ab.dot(cp);
+    let d6 = ac.dot(cp);
+    if d6 >= 0.0 && d5 <= d6 {
+        return c;
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        let denom = d2 - d6;
+        let w = if denom > 0.0 { d2 / denom } else { 0.0 };
+        return a + ac * w;
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        let denom = (d4 - d3) + (d5 - d6);
+        let w = if denom > 0.0 { (d4 - d3) / denom } else { 0.0 };
+        return b + (c - b) * w;
+    }
+    let sum = va + vb + vc;
+    if sum.is_nan() || sum <= 0.0 {
+        // Degenerate (zero-area) triangle that fell through: the nearest corner is on it.
+        let best = [a, b, c]
+            .into_iter()
+            .min_by(|x, y| x.distance_squared(p).total_cmp(&y.distance_squared(p)));
+        return best.unwrap_or(a);
+    }
+    let denom = 1.0 / sum;
+    let v = vb * denom;
+    let w = vc * denom;
+    a + ab * v + ac * w
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hits_inside_and_misses_outside() {
+        let (a, b, c) = (
+            Vec3::new(0.0, 0.0, 5.0),
+            Vec3::new(1.0, 0.0, 5.0),
+            Vec3::new(0.0, 1.0, 5.0),
+        );
+        let ray = WatertightRay::new(Vec3::new(0.25, 0.25, 0.0), Vec3::Z);
+        let hit = ray.intersect(a, b, c, 0.0, f32::INFINITY).expect("hit");
+        assert!((hit.t - 5.0).abs() < 1e-6);
+        assert!((hit.u - 0.25).abs() < 1e-6 && (hit.v - 0.25).abs() < 1e-6);
+        // Both sides count.
+        let back = WatertightRay::new(Vec3::new(0.25, 0.25, 10.0), -Vec3::Z);
+        assert!(back.intersect(a, b, c, 0.0, f32::INFINITY).is_some());
+        // Range limits.
+        assert!(ray.intersect(a, b, c, 0.0, 4.9).is_none());
+        assert!(ray.intersect(a, b, c, 5.1, 10.0).is_none());
+        let miss = WatertightRay::new(Vec3::new(0.75, 0.75, 0.0), Vec3::Z);
+        assert!(miss.intersect(a, b, c, 0.0, f32::INFINITY).is_none());
+    }
+
+    #[test]
+    fn shared_edge_is_never_missed() {
+        // Two triangles sharing the diagonal of a unit square; rays along the diagonal.
+        let p = [
+            Vec3::new(0.0, 0.0, 3.0),
+            Vec3::new(1.0, 0.0, 3.0),
+            Vec3::new(1.0, 1.0, 3.0),
+            Vec3::new(0.0, 1.0, 3.0),
+        ];
+        for i in 0..=100 {
+            let s = i as f32 / 100.0 * 0.999 + 0.0005;
+            let ray = WatertightRay::new(Vec3::new(s, s, 0.0), Vec3::new(0.0, 0.0, 1.0));
+            let h1 = ray.intersect(p[0], p[1], p[2], 0.0, 10.0);
+            let h2 = ray.intersect(p[0], p[2], p[3], 0.0, 10.0);
+            assert!(h1.is_some() || h2.is_some(), "missed at {s}");
+        }
+    }
+
+    #[test]
+    fn closest_point_regions() {
+        let (a, b, c) = (Vec3::ZERO, Vec3::X, Vec3::Y);
+        assert_eq!(
+            closest_point_on_triangle(Vec3::new(-1.0, -1.0, 0.0), a, b, c),
+            a
+        );
+        let inner = closest_point_on_triangle(Vec3::new(0.2, 0.2, 3.0), a, b, c);
+        assert!((inner - Vec3::new(0.2, 0.2, 0.0)).length() < 1e-6);
+        let on_edge = closest_point_on_triangle(Vec3::new(1.0, 1.0, 0.0), a, b, c);
+        assert!((on_edge - Vec3::new(0.5, 0.5, 0.0)).length() < 1e-6);
+        let degenerate = closest_point_on_triangle(Vec3::new(2.0, 1.0, 0.0), a, b, b);
+        assert!((degenerate - b).length() < 1e-6);
+    }
+}

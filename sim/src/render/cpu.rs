@@ -1,0 +1,356 @@
+//! The CPU reference renderer and the tracker's depth fast path.
+
+use glam::{Mat3, Vec3};
+use rayon::prelude::*;
+
+use super::shading::{cartilage_ring, encode_srgb8, mucosa_albedo, vignetting, wet_mucosa};
+use super::{Channels, Frame, RenderError, Scene};
+use crate::camera::{Camera, RayTable};
+use crate::pose::Pose;
+use crate::raycast::Hit;
+
+/// The frame-wide part of a ray cast: where the camera is and its clip range.
+#[derive(Clone, Copy)]
+struct View {
+    origin_mm: Vec3,
+    world_from_camera: Mat3,
+    near_mm: f32,
+    far_mm: f32,
+}
+
+impl View {
+    fn new(camera: &Camera, pose: &Pose) -> View {
+        View {
+            origin_mm: pose.translation_mm,
+            world_from_camera: Mat3::from_quat(pose.rotation),
+            near_mm: camera.near_mm as f32,
+            far_mm: camera.far_mm as f32,
+        }
+    }
+
+    /// Casts the ray of one pixel (camera-frame unit direction, `z > 0` when valid) between the
+    /// z clip planes; returns the world direction with the hit.
+    #[inline]
+    fn cast(&self, scene: &Scene, dir_camera: Vec3) -> Option<(Hit, Vec3)> {
+        if dir_camera.z.is_nan() || dir_camera.z <= 0.0 {
+            return None;
+        }
+        let dir_world = self.world_from_camera * dir_camera;
+        let inv_z = 1.0 / dir_camera.z;
+        let hit = scene.bvh.intersect_range(
+            self.origin_mm,
+            dir_world,
+            self.near_mm * inv_z,
+            self.far_mm * inv_z,
+        )?;
+        Some((hit, dir_world))
+    }
+}
+
+/// Barycentric weights `[1 − u − v, u, v]` of a hit.
+#[inline]
+fn weights(hit: &Hit) -> [f32; 3] {
+    [1.0 - hit.u - hit.v, hit.u, hit.v]
+}
+
+/// The branch of the hit triangle's corner with the largest weight (first corner on ties).
+#[inline]
+fn hit_branch(scene: &Scene, hit: &Hit) -> u16 {
+    let Some(tri) = scene.mesh.triangles.get(hit.triangle as usize) else {
+        return Frame::NO_BRANCH;
+    };
+    let w = weights(hit);
+    let mut k = 0;
+    if w[1] > w[k] {
+        k = 1;
+    }
+    if w[2] > w[k] {
+        k = 2;
+    }
+    scene
+        .mesh
+        .branch_ids
+        .get(tri[k] as usize)
+        .map_or(Frame::NO_BRANCH, |&b| b as u16)
+}
+
+/// The interpolated outward (into the wall) unit normal at a hit, world frame; falls back to the
+/// face normal where the corner normals cancel.
+#[inline]
+fn hit_normal_world(scene: &Scene, hit: &Hit) -> Vec3 {
+    let Some(&[a, b, c]) = scene.mesh.triangles.get(hit.triangle as usize) else {
+        return Vec3::ZERO;
+    };
+    let (a, b, c) = (a as usize, b as usize, c as usize);
+    let w = weights(hit);
+    let n = &scene.mesh.normals;
+    let interpolated = n[a] * w[0] + n[b] * w[1] + n[c] * w[2];
+    interpolated.try_normalize().unwrap_or_else(|| {
+        let p = &scene.mesh.positions_mm;
+        (p[b] - p[a]).cross(p[c] - p[a]).normalize_or_zero()
+    })
+}
+
+/// Interpolated `[along_mm, around_rad]`; `around` is unwrapped relative to the first corner so a
+/// triangle across the 2π seam interpolates the short way.
+#[inline]
+fn hit_surface_coords(scene: &Scene, hit: &Hit) -> [f32; 2] {
+    use std::f32::consts::{PI, TAU};
+    let Some(&[a, b, c]) = scene.mesh.triangles.get(hit.triangle as usize) else {
+        return [0.0, 0.0];
+    };
+    let sc = &scene.mesh.surface_coords;
+    let (sa, sb, sc_) = (sc[a as usize], sc[b as usize], sc[c as usize]);
+    let unwrap = |x: f32| {
+        let d = x - sa[1];
+        if d > PI {
+            x - TAU
+        } else if d < -PI {
+            x + TAU
+        } else {
+            x
+        }
+    };
+    let w = weights(hit);
+    [
+        sa[0] * w[0] + sb[0] * w[1] + sc_[0] * w[2],
+        sa[1] * w[0] + unwrap(sb[1]) * w[1] + unwrap(sc_[1]) * w[2],
+    ]
+}
+
+/// The sRGB colour of a hit seen along `dir_world` through the pixel with camera-frame ray
+/// `dir_camera`.
+fn shade(scene: &Scene, hit: &Hit, dir_camera: Vec3, dir_world: Vec3) -> [u8; 3] {
+    let app = &scene.appearance;
+    let n_out = hit_normal_world(scene, hit);
+    // The lumen-facing normal is −n_out and the view vector is −dir: their cosine is n_out·dir.
+    let cos_incidence = n_out.dot(dir_world);
+    let [along_mm, around_rad] = hit_surface_coords(scene, hit);
+    let branch = hit_branch(scene, hit);
+    let (s, t) = scene
+        .texture
+        .coords(along_mm, around_rad, u32::from(branch));
+    let pattern = scene.texture.sample(s, t);
+    let ring = cartilage_ring(along_mm, n_out, scene.cartilage(u32::from(branch)), app);
+    let albedo = mucosa_albedo(pattern, ring, app);
+    let radiance = wet_mucosa(albedo, pattern[3], cos_incidence, hit.t_mm, app);
+    let vig = vignetting(dir_camera.z, app);
+    encode_srgb8(radiance.map(|r| r * vig), app.exposure)
+}
+
+/// The CPU reference renderer for one camera: every channel, parallel over rows with rayon,
+/// byte-identical at any thread count (each pixel is a pure function of its ray).
+#[derive(Clone, Debug)]
+pub struct CpuRenderer {
+    camera: Camera,
+    rays: RayTable,
+}
+
+/// One pixel's cast, kept between the depth pass and the shading passes.
+#[derive(Clone, Copy)]
+struct PixelHit {
+    hit: Hit,
+    dir_world: Vec3,
+}
+
+impl CpuRenderer {
+    /// A renderer for `camera` (validated); precomputes its ray table.
+    pub fn new(camera: &Camera) -> Result<CpuRenderer, RenderError> {
+        camera.validate()?;
+        Ok(CpuRenderer {
+            camera: camera.clone(),
+            rays: RayTable::new(camera),
+        })
+    }
+
+    /// The camera.
+    pub fn camera(&self) -> &Camera {
+        &self.camera
+    }
+
+    /// The per-pixel rays.
+    pub fn rays(&self) -> &RayTable {
+        &self.rays
+    }
+
+    /// Renders `scene` from `pose` (`world_from_camera`).
+    pub fn render(&self, scene: &Scene, pose: &Pose, channels: Channels) -> Frame {
+        let mut frame = Frame::default();
+        self.render_into(scene, pose, channels, &mut frame);
+        frame
+    }
+
+    /// Renders into `frame`, reusing its buffers (resized to the camera; disabled channels are
+    /// cleared).
+    pub fn render_into(&self, scene: &Scene, pose: &Pose, channels: Channels, frame: &mut Frame) {
+        let w = self.camera.width as usize;
+        let n = self.camera.pixel_count();
+        let view = View::new(&self.camera, pose);
+        frame.width = self.camera.width;
+        frame.height = self.camera.height;
+        frame.depth_mm.resize(n, 0.0);
+        let dirs = &self.rays.dirs_camera;
+
+        let needs_hits = channels.rgb || channels.normals || channels.branch_ids;
+        if !needs_hits {
+            frame
+                .depth_mm
+                .par_chunks_mut(w)
+                .zip(dirs.par_chunks(w))
+                .for_each(|(depth_row, dir_row)| {
+                    for (d, &dir) in depth_row.iter_mut().zip(dir_row) {
+                        *d = view.cast(scene, dir).map_or(0.0, |(h, _)| h.t_mm * dir.z);
+                    }
+                });
+            frame.rgb.clear();
+            frame.normals_camera.clear();
+            frame.branch_ids.clear();
+            return;
+        }
+
+        let mut hits: Vec<Option<PixelHit>> = vec![None; n];
+        frame
+            .depth_mm
+            .par_chunks_mut(w)
+            .zip(hits.par_chunks_mut(w))
+            .zip(dirs.par_chunks(w))
+            .for_each(|((depth_row, hit_row), dir_row)| {
+                for ((d, slot), &dir) in depth_row.iter_mut().zip(hit_row).zip(dir_row) {
+                    *slot = view
+                        .cast(scene, dir)
+                        .map(|(hit, dir_world)| PixelHit { hit, dir_world });
+                    *d = slot.map_or(0.0, |p| p.hit.t_mm * dir.z);
+                }
+            });
+
+        if channels.rgb {
+            frame.rgb.resize(n, [0; 3]);
+            frame
+                .rgb
+                .par_chunks_mut(w)
+                .zip(hits.par_chunks(w))
+                .zip(dirs.par_chunks(w))
+                .for_each(|((rgb_row, hit_row), dir_row)| {
+                    for ((px, slot), &dir) in rgb_row.iter_mut().zip(hit_row).zip(dir_row) {
+                        *px = slot.map_or([0; 3], |p| shade(scene, &p.hit, dir, p.dir_world));
+                    }
+                });
+        } else {
+            frame.rgb.clear();
+        }
+
+        if channels.normals {
+            let camera_from_world = view.world_from_camera.transpose();
+            frame.normals_camera.resize(n, [0.0; 3]);
+            frame
+                .normals_camera
+                .par_chunks_mut(w)
+                .zip(hits.par_chunks(w))
+                .for_each(|(row, hit_row)| {
+                    for (px, slot) in row.iter_mut().zip(hit_row) {
+                        *px = slot.map_or([0.0; 3], |p| {
+                            (camera_from_world * -hit_normal_world(scene, &p.hit)).to_array()
+                        });
+                    }
+                });
+        } else {
+            frame.normals_camera.clear();
+        }
+
+        if channels.branch_ids {
+            frame.branch_ids.resize(n, Frame::NO_BRANCH);
+            frame
+                .branch_ids
+                .par_chunks_mut(w)
+                .zip(hits.par_chunks(w))
+                .for_each(|(row, hit_row)| {
+                    for (px, slot) in row.iter_mut().zip(hit_row) {
+                        *px = slot.map_or(Frame::NO_BRANCH, |p| hit_branch(scene, &p.hit));
+                    }
+                });
+        } else {
+            frame.branch_ids.clear();
+        }
+    }
+}
+
+/// The tracker's fast path: depth (and optionally branch ids) for one pose into caller-owned
+/// buffers, single-threaded and allocation-free (the tracker parallelises over candidate poses
+/// itself). Same rays, clipping and conventions as [`CpuRenderer`], so its depth equals the CPU
+/// renderer's bit for bit at the same camera.
+#[derive(Clone, Debug)]
+pub struct DepthRenderer {
+    camera: Camera,
+    rays: RayTable,
+}
+
+impl DepthRenderer {
+    /// A fast path for `camera` (validated; typically 32×32, see [`Camera::scaled`]).
+    pub fn new(camera: &Camera) -> Result<DepthRenderer, RenderError> {
+        camera.validate()?;
+        Ok(DepthRenderer {
+            camera: camera.clone(),
+            rays: RayTable::new(camera),
+        })
+    }
+
+    /// The camera.
+    pub fn camera(&self) -> &Camera {
+        &self.camera
+    }
+
+    /// Pixels per frame: the length the buffers must have.
+    pub fn pixel_count(&self) -> usize {
+        self.camera.pixel_count()
+    }
+
+    /// Renders depth (mm, 0 = no hit) and, when given, branch ids ([`Frame::NO_BRANCH`] = no
+    /// hit), row-major. Fails only when a buffer's length is not [`Self::pixel_count`].
+    pub fn render(
+        &self,
+        scene: &Scene,
+        pose: &Pose,
+        depth_mm: &mut [f32],
+        branch_ids: Option<&mut [u16]>,
+    ) -> Result<(), RenderError> {
+        let n = self.pixel_count();
+        if depth_mm.len() != n {
+            return Err(RenderError::BufferSize {
+                buffer: "depth_mm",
+                len: depth_mm.len(),
+                expected: n,
+            });
+        }
+        let view = View::new(&self.camera, pose);
+        let dirs = &self.rays.dirs_camera;
+        match branch_ids {
+            Some(ids) => {
+                if ids.len() != n {
+                    return Err(RenderError::BufferSize {
+                        buffer: "branch_ids",
+                        len: ids.len(),
+                        expected: n,
+                    });
+                }
+                for ((d, id), &dir) in depth_mm.iter_mut().zip(ids.iter_mut()).zip(dirs) {
+                    match view.cast(scene, dir) {
+                        Some((hit, _)) => {
+                            *d = hit.t_mm * dir.z;
+                            *id = hit_branch(scene, &hit);
+                        }
+                        None => {
+                            *d = 0.0;
+                            *id = Frame::NO_BRANCH;
+                        }
+                    }
+                }
+            }
+            None => {
+                for (d, &dir) in depth_mm.iter_mut().zip(dirs) {
+                    *d = view.cast(scene, dir).map_or(0.0, |(h, _)| h.t_mm * dir.z);
+                }
+            }
+        }
+        Ok(())
+    }
+}
