@@ -137,7 +137,11 @@ fn exp_rotation(rotation_rad: DVec3) -> DQuat {
 /// Rotation vector (radians, angle in [0, π]) of a unit quaternion.
 fn log_rotation(rotation: DQuat) -> DVec3 {
     // q and −q are the same rotation; take the one with w ≥ 0 so the angle is at most π.
-    let q = if rotation.w < 0.0 { -rotation } else { rotation };
+    let q = if rotation.w < 0.0 {
+        -rotation
+    } else {
+        rotation
+    };
     let v = DVec3::new(q.x, q.y, q.z);
     let s = v.length();
     if s < SMALL_ANGLE_RAD {
@@ -208,7 +212,10 @@ impl PoseIncrement {
 
     /// As [`PoseIncrement::increment_to`] for an `f64` pose.
     pub fn increment_to_f64(&self, world_from_target: &PoseF64) -> Increment {
-        let previous_from_target = self.world_from_previous.inverse().compose(world_from_target);
+        let previous_from_target = self
+            .world_from_previous
+            .inverse()
+            .compose(world_from_target);
         increment_of(&previous_from_target, self.lever_mm)
     }
 }
@@ -271,18 +278,22 @@ mod tests {
     fn one_rotation_unit_moves_a_point_a_lever_ahead_by_about_a_millimetre() {
         let c = chart();
         let base = c.previous();
-        let ahead_world = base.rotation * DVec3::new(0.0, 0.0, DEFAULT_LEVER_MM) + base.translation_mm;
+        let ahead_world =
+            base.rotation * DVec3::new(0.0, 0.0, DEFAULT_LEVER_MM) + base.translation_mm;
         for (axis, expected_move_mm) in [(3, 1.0), (4, 1.0), (5, 0.0)] {
             let mut inc = [0.0; 6];
             inc[axis] = 1.0;
             let moved = c.candidate_f64(&inc);
             // Where the point on the old optical axis appears after the turn, in world terms:
             // the point the new camera has at the same camera coordinates.
-            let new_ahead = moved.rotation * DVec3::new(0.0, 0.0, DEFAULT_LEVER_MM)
-                + moved.translation_mm;
+            let new_ahead =
+                moved.rotation * DVec3::new(0.0, 0.0, DEFAULT_LEVER_MM) + moved.translation_mm;
             let moved_mm = (new_ahead - ahead_world).length();
             // Chord of a 0.1 rad turn at 10 mm: 2 · 10 · sin(0.05) = 0.99958 mm.
-            assert!((moved_mm - expected_move_mm).abs() < 1e-3, "axis {axis}: {moved_mm}");
+            assert!(
+                (moved_mm - expected_move_mm).abs() < 1e-3,
+                "axis {axis}: {moved_mm}"
+            );
             assert!(close(moved.translation_mm, base.translation_mm, 1e-12));
         }
         // Roll (rz) moves a point beside the axis instead.
@@ -299,8 +310,16 @@ mod tests {
         let quarter = DEFAULT_LEVER_MM * std::f64::consts::FRAC_PI_2;
         let rolled = c.candidate_f64(&[0.0, 0.0, 0.0, 0.0, 0.0, quarter]);
         // Rotating the camera +90° about its z axis: its new x axis is the old y axis.
-        assert!(close(rolled.rotation * DVec3::X, base.rotation * DVec3::Y, 1e-12));
-        assert!(close(rolled.rotation * DVec3::Z, base.rotation * DVec3::Z, 1e-12));
+        assert!(close(
+            rolled.rotation * DVec3::X,
+            base.rotation * DVec3::Y,
+            1e-12
+        ));
+        assert!(close(
+            rolled.rotation * DVec3::Z,
+            base.rotation * DVec3::Z,
+            1e-12
+        ));
     }
 
     #[test]
@@ -325,7 +344,10 @@ mod tests {
             let gap_mm = (then_b.translation_mm - at_once.translation_mm).length();
             let gap_rad = rotation_gap_rad(then_b.rotation, at_once.rotation);
             assert!(gap_mm < 0.01 * second_order, "scale {scale}: {gap_mm} mm");
-            assert!(gap_rad < 1e-4 * second_order, "scale {scale}: {gap_rad} rad");
+            assert!(
+                gap_rad < 1e-4 * second_order,
+                "scale {scale}: {gap_rad} rad"
+            );
         }
     }
 
@@ -371,7 +393,10 @@ mod tests {
         );
         let inc = c.increment_to(&target);
         assert!((inc[2] - 2.0).abs() < 1e-4, "{inc:?}");
-        assert!((inc[3] - DEFAULT_LEVER_MM * 3f64.to_radians()).abs() < 1e-4, "{inc:?}");
+        assert!(
+            (inc[3] - DEFAULT_LEVER_MM * 3f64.to_radians()).abs() < 1e-4,
+            "{inc:?}"
+        );
         let there = c.candidate(&inc);
         assert!((there.translation_mm - target.translation_mm).length() < 1e-4);
         assert!(there.angle_to(&target) < 1e-3);
@@ -402,6 +427,82 @@ mod tests {
             Err(IncrementError::BaseNotFinite)
         );
         let message = IncrementError::Lever { lever_mm: -1.0 }.to_string();
-        assert!(message.contains("lever_mm") && message.contains("> 0"), "{message}");
+        assert!(
+            message.contains("lever_mm") && message.contains("> 0"),
+            "{message}"
+        );
+    }
+}
+
+#[cfg(test)]
+mod powell_tests {
+    use super::*;
+    use crate::powell::{PowellOptions, minimize};
+    use glam::{Quat, Vec3};
+
+    /// Powell in increment coordinates recovers a pose 3 mm and 6° from the start, for a cost
+    /// that is the squared misplacement of wall points seen by the candidate camera (a stand-in
+    /// for the rendered-view costs of the tracker).
+    #[test]
+    fn powell_recovers_a_pose_offset_through_the_chart() {
+        let truth = PoseF64::from_pose(&Pose::new(
+            Quat::from_euler(glam::EulerRot::XYZ, 0.2, -0.4, 0.1),
+            Vec3::new(2.0, -1.0, 5.0),
+        ));
+        let chart = PoseIncrement::from_f64(
+            truth.compose(&previous_from_candidate(
+                &[1.5, -2.0, 1.5, 0.6, -0.5, 0.7],
+                DEFAULT_LEVER_MM,
+            )),
+            DEFAULT_LEVER_MM,
+        )
+        .expect("valid base");
+        let wall_world = [
+            DVec3::new(8.0, 0.0, 20.0),
+            DVec3::new(-4.0, 6.0, 18.0),
+            DVec3::new(0.0, -5.0, 25.0),
+            DVec3::new(3.0, 3.0, 12.0),
+        ];
+        let truth_from_world = truth.inverse();
+        let mut counts = Vec::new();
+        for reevaluate_line_start in [true, false] {
+            let options = PowellOptions {
+                reevaluate_line_start,
+                ..PowellOptions::default()
+            };
+            let r = minimize(
+                |x: &[f64; 6]| {
+                    let candidate_from_world = chart.candidate_f64(x).inverse();
+                    wall_world
+                        .iter()
+                        .map(|p| {
+                            let seen = candidate_from_world.compose(&PoseF64 {
+                                rotation: DQuat::IDENTITY,
+                                translation_mm: *p,
+                            });
+                            let wanted =
+                                truth_from_world.rotation * *p + truth_from_world.translation_mm;
+                            (seen.translation_mm - wanted).length_squared()
+                        })
+                        .sum::<f64>()
+                },
+                [0.0; 6],
+                &options,
+            )
+            .expect("valid start");
+            let found = chart.candidate_f64(&r.x);
+            let gap_mm = (found.translation_mm - truth.translation_mm).length();
+            let gap_rad = log_rotation(found.rotation.conjugate() * truth.rotation).length();
+            assert!(r.converged, "{:?}", r.status);
+            assert!(
+                gap_mm < 1e-3 && gap_rad < 1e-4,
+                "{gap_mm} mm, {gap_rad} rad"
+            );
+            counts.push((r.x, r.nfev, r.line_searches));
+        }
+        // Observed: 848 evaluations with scipy's counting, 758 reusing each line's start value
+        // (90 line searches, 14 sweeps); the same path either way.
+        assert_eq!(counts[0].0, counts[1].0);
+        assert_eq!(counts[0].1, counts[1].1 + counts[1].2);
     }
 }

@@ -13,6 +13,37 @@
 //!   estimate in its camera frame;
 //! - [`metrics`]: per-frame position and orientation errors, ATE, SR-5/SR-10, filtered metrics,
 //!   re-initialisation events and recovery times.
+//!
+//! Powell searching pose increments around a previous estimate, here for a cost that compares
+//! where a candidate camera sees three wall points with where the true camera sees them:
+//!
+//! ```
+//! use bronchosim::pose::Pose;
+//! use bronchosim_tracker::increment::{DEFAULT_LEVER_MM, PoseIncrement};
+//! use bronchosim_tracker::metrics::pose_error;
+//! use bronchosim_tracker::powell::{PowellOptions, minimize};
+//! use glam::{Quat, Vec3};
+//!
+//! let truth = Pose::new(Quat::from_rotation_y(0.3), Vec3::new(2.0, -1.0, 5.0));
+//! let previous = Pose::new(Quat::from_rotation_y(0.25), Vec3::new(1.0, -0.5, 4.0));
+//! let chart = PoseIncrement::new(&previous, DEFAULT_LEVER_MM)?;
+//! let wall_world = [Vec3::new(8.0, 0.0, 20.0), Vec3::new(-4.0, 6.0, 18.0), Vec3::new(0.0, -5.0, 25.0)];
+//! let cost = |x: &[f64; 6]| {
+//!     let candidate = chart.candidate(x);
+//!     wall_world
+//!         .iter()
+//!         .map(|&p| {
+//!             let seen = candidate.inverse().transform_point(p);
+//!             let wanted = truth.inverse().transform_point(p);
+//!             f64::from((seen - wanted).length_squared())
+//!         })
+//!         .sum::<f64>()
+//! };
+//! let result = minimize(cost, [0.0; 6], &PowellOptions::default())?;
+//! let (error_mm, angle_deg) = pose_error(&truth, &chart.candidate(&result.x));
+//! assert!(error_mm < 0.01 && angle_deg < 0.01, "{error_mm} mm, {angle_deg} deg");
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
 
 pub mod increment;
 pub mod metrics;

@@ -140,19 +140,25 @@ pub enum PowellError {
         value: f64,
     },
     /// `xtol` is negative or not finite.
-    #[error("powell xtol = {value} is not allowed; it must be finite and >= 0 (scipy's default is 1e-4)")]
+    #[error(
+        "powell xtol = {value} is not allowed; it must be finite and >= 0 (scipy's default is 1e-4)"
+    )]
     Xtol {
         /// The value given.
         value: f64,
     },
     /// `ftol` is negative or not finite.
-    #[error("powell ftol = {value} is not allowed; it must be finite and >= 0 (scipy's default is 1e-4)")]
+    #[error(
+        "powell ftol = {value} is not allowed; it must be finite and >= 0 (scipy's default is 1e-4)"
+    )]
     Ftol {
         /// The value given.
         value: f64,
     },
     /// `maxfev` is zero: the start itself needs one evaluation.
-    #[error("powell maxfev = 0 is not allowed; it must be at least 1 (the start point is evaluated)")]
+    #[error(
+        "powell maxfev = 0 is not allowed; it must be at least 1 (the start point is evaluated)"
+    )]
     MaxFevZero,
     /// A start direction has a component that is NaN or infinite.
     #[error("powell direction {index} has a non-finite component; directions must be finite")]
@@ -612,8 +618,7 @@ where
             tmp2 = tmp2.abs();
             let dx_temp = deltax;
             deltax = rat;
-            if p > tmp2 * (a - x) && p < tmp2 * (b - x) && p.abs() < (0.5 * tmp2 * dx_temp).abs()
-            {
+            if p > tmp2 * (a - x) && p < tmp2 * (b - x) && p.abs() < (0.5 * tmp2 * dx_temp).abs() {
                 rat = p * 1.0 / tmp2;
                 let u = x + rat;
                 if (u - a) < tol2 || (b - u) < tol2 {
@@ -745,9 +750,9 @@ mod tests {
 
     fn shifted_quadratic(x: &[f64; 3]) -> f64 {
         let mut s = 0.0;
-        for i in 0..3 {
-            let d = x[i] - SHIFT_CENTRE[i];
-            s += SHIFT_WEIGHT[i] * d * d;
+        for ((xi, centre), weight) in x.iter().zip(SHIFT_CENTRE).zip(SHIFT_WEIGHT) {
+            let d = xi - centre;
+            s += weight * d * d;
         }
         s
     }
@@ -821,8 +826,8 @@ mod tests {
     fn shifted_quadratic_matches_scipy() {
         let r = minimize(shifted_quadratic, [0.0; 3], &defaults()).expect("valid start");
         assert_matches("shifted quadratic", &r, &SCIPY_SHIFTED_QUADRATIC);
-        for i in 0..3 {
-            assert!((r.x[i] - SHIFT_CENTRE[i]).abs() < 1e-9);
+        for (xi, centre) in r.x.iter().zip(SHIFT_CENTRE) {
+            assert!((xi - centre).abs() < 1e-9);
         }
     }
 
@@ -855,7 +860,11 @@ mod tests {
             &defaults(),
         )
         .expect("valid start");
-        assert_matches("rosenbrock, given directions", &r, &SCIPY_ROSENBROCK_2D_DIREC);
+        assert_matches(
+            "rosenbrock, given directions",
+            &r,
+            &SCIPY_ROSENBROCK_2D_DIREC,
+        );
     }
 
     #[test]
@@ -874,10 +883,9 @@ mod tests {
             reevaluate_line_start: false,
             ..defaults()
         };
-        let scipy_like = minimize(rosenbrock::<4>, [-1.2, 1.0, -1.2, 1.0], &defaults())
-            .expect("valid start");
-        let lean =
-            minimize(rosenbrock::<4>, [-1.2, 1.0, -1.2, 1.0], &reuse).expect("valid start");
+        let scipy_like =
+            minimize(rosenbrock::<4>, [-1.2, 1.0, -1.2, 1.0], &defaults()).expect("valid start");
+        let lean = minimize(rosenbrock::<4>, [-1.2, 1.0, -1.2, 1.0], &reuse).expect("valid start");
         assert_eq!(lean.x, scipy_like.x, "same path, bit for bit");
         assert_eq!(lean.f.to_bits(), scipy_like.f.to_bits());
         assert_eq!(lean.nit, scipy_like.nit);
@@ -943,7 +951,10 @@ mod tests {
         let r = minimize(|_: &[f64; 6]| f64::NAN, [0.0; 6], &defaults()).expect("valid start");
         assert_eq!(r.status, PowellStatus::NotFinite);
         assert_eq!(r.f, f64::INFINITY);
-        assert_eq!(r.x, [0.0; 6], "nothing better was found, so it stays at the start");
+        assert_eq!(
+            r.x, [0.0; 6],
+            "nothing better was found, so it stays at the start"
+        );
         assert!(r.nfev < 200, "gives up after one sweep, used {}", r.nfev);
     }
 
@@ -985,7 +996,10 @@ mod tests {
         )
         .expect("valid start");
         assert!((r.x[0] - 1.0).abs() < 1e-6);
-        assert_eq!(r.x[1], 0.0, "the second coordinate is outside the directions' span");
+        assert_eq!(
+            r.x[1], 0.0,
+            "the second coordinate is outside the directions' span"
+        );
     }
 
     #[test]
@@ -1026,16 +1040,14 @@ mod tests {
             Err(PowellError::MaxFevZero)
         );
         assert_eq!(
-            minimize_with_directions(
-                f,
-                [1.0, 1.0],
-                [[1.0, 0.0], [f64::NAN, 1.0]],
-                &defaults()
-            ),
+            minimize_with_directions(f, [1.0, 1.0], [[1.0, 0.0], [f64::NAN, 1.0]], &defaults()),
             Err(PowellError::DirectionNotFinite { index: 1 })
         );
         let message = PowellError::Xtol { value: -1.0 }.to_string();
-        assert!(message.contains("xtol") && message.contains(">= 0"), "{message}");
+        assert!(
+            message.contains("xtol") && message.contains(">= 0"),
+            "{message}"
+        );
     }
 
     #[test]
