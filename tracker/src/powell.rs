@@ -1051,6 +1051,15 @@ mod tests {
     }
 
     #[test]
+    fn zero_dimensions_do_not_panic() {
+        let r = minimize(|_: &[f64; 0]| 1.5, [], &defaults()).expect("valid start");
+        assert_eq!(
+            (r.f, r.nfev, r.nit, r.status),
+            (1.5, 1, 1, PowellStatus::Converged)
+        );
+    }
+
+    #[test]
     fn maxfev_of_one_returns_the_start() {
         let options = PowellOptions {
             maxfev: Some(1),
