@@ -12,6 +12,6 @@
 //!
 
 pub mod anatomy;
-pub mod seed;
 pub mod mesh;
 pub mod pose;
+pub mod seed;

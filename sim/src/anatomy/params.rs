@@ -110,16 +110,31 @@ impl TreeParams {
         }
         range("scale", self.scale, 0.6, 1.3)?;
         range("variation", self.variation, 0.0, 0.3)?;
-        range("heading_variation_deg", self.heading_variation_deg, 0.0, 20.0)?;
+        range(
+            "heading_variation_deg",
+            self.heading_variation_deg,
+            0.0,
+            20.0,
+        )?;
         range("trachea_length_mm", self.trachea_length_mm, 60.0, 160.0)?;
         range("trachea_diameter_mm", self.trachea_diameter_mm, 10.0, 28.0)?;
         range("rmb_angle_deg", self.rmb_angle_deg, 10.0, 45.0)?;
         range("lmb_angle_deg", self.lmb_angle_deg, 25.0, 75.0)?;
-        range("trifurcation_probability", self.trifurcation_probability, 0.0, 1.0)?;
+        range(
+            "trifurcation_probability",
+            self.trifurcation_probability,
+            0.0,
+            1.0,
+        )?;
         range("diameter_exponent", self.diameter_exponent, 2.0, 3.5)?;
         range("length_to_diameter", self.length_to_diameter, 1.5, 6.0)?;
         range("plane_rotation_deg", self.plane_rotation_deg, 0.0, 180.0)?;
-        range("max_branch_angle_deg", self.max_branch_angle_deg, 20.0, 90.0)?;
+        range(
+            "max_branch_angle_deg",
+            self.max_branch_angle_deg,
+            20.0,
+            90.0,
+        )?;
         let trachea_d = self.trachea_diameter_mm * self.scale;
         if !(self.min_diameter_mm.is_finite()
             && self.min_diameter_mm > 0.0
@@ -150,7 +165,9 @@ mod tests {
 
     #[test]
     fn adult_is_valid_and_bad_values_name_the_field() {
-        TreeParams::adult().validate().expect("adult preset is valid");
+        TreeParams::adult()
+            .validate()
+            .expect("adult preset is valid");
         let mut p = TreeParams::adult();
         p.min_diameter_mm = 30.0;
         let err = p.validate().expect_err("min diameter above trachea");
@@ -160,6 +177,11 @@ mod tests {
         assert!(p.validate().expect_err("NaN").to_string().contains("scale"));
         let mut p = TreeParams::adult();
         p.lmb_angle_deg = 120.0;
-        assert!(p.validate().expect_err("angle").to_string().contains("lmb_angle_deg"));
+        assert!(
+            p.validate()
+                .expect_err("angle")
+                .to_string()
+                .contains("lmb_angle_deg")
+        );
     }
 }
