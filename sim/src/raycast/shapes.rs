@@ -242,6 +242,12 @@ pub fn tube_network(
     mesh
 }
 
+/// A Y bifurcation: a parent tube down −z from the origin and two daughters at ±35° from its
+/// end ([`tube_network`] with two generations; branch ids 0, 1, 2). Open-ended, not watertight.
+pub fn y_bifurcation(radius_mm: f32, length_mm: f32, segments: u32, rings_per_mm: f32) -> TriMesh {
+    tube_network(radius_mm, length_mm, 2, segments, rings_per_mm)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -4,15 +4,17 @@ use glam::Vec3;
 
 /// A ray prepared for the watertight test of Woop, Benthin and Wald (2013), "Watertight
 /// Ray/Triangle Intersection", JCGT 2(1): the axis permutation and shear that map the ray to +z.
+///
+/// The permutation and shear are stored as three row vectors so a corner transforms with three
+/// dot products and no data-dependent indexing: row 0 is `e_kx − Sx·e_kz`, row 1 `e_ky − Sy·e_kz`,
+/// row 2 `Sz·e_kz`. The zero entries add exact zeros, so every coordinate rounds exactly as the
+/// paper's `A[kx] − Sx·A[kz]` does, and shared edges stay watertight.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct WatertightRay {
     pub origin: Vec3,
-    kx: usize,
-    ky: usize,
-    kz: usize,
-    sx: f32,
-    sy: f32,
-    sz: f32,
+    row_x: Vec3,
+    row_y: Vec3,
+    row_z: Vec3,
 }
 
 /// A hit of one triangle: distance along the (unit or not) direction and the barycentric weights
@@ -22,6 +24,14 @@ pub(crate) struct TriangleHit {
     pub t: f32,
     pub u: f32,
     pub v: f32,
+}
+
+fn axis(k: usize) -> Vec3 {
+    match k {
+        0 => Vec3::X,
+        1 => Vec3::Y,
+        _ => Vec3::Z,
+    }
 }
 
 impl WatertightRay {
@@ -42,14 +52,14 @@ impl WatertightRay {
         if dir[kz] < 0.0 {
             std::mem::swap(&mut kx, &mut ky);
         }
+        let sx = dir[kx] / dir[kz];
+        let sy = dir[ky] / dir[kz];
+        let sz = 1.0 / dir[kz];
         Self {
             origin,
-            kx,
-            ky,
-            kz,
-            sx: dir[kx] / dir[kz],
-            sy: dir[ky] / dir[kz],
-            sz: 1.0 / dir[kz],
+            row_x: axis(kx) - axis(kz) * sx,
+            row_y: axis(ky) - axis(kz) * sy,
+            row_z: axis(kz) * sz,
         }
     }
 
@@ -65,16 +75,15 @@ impl WatertightRay {
         t_min: f32,
         t_max: f32,
     ) -> Option<TriangleHit> {
-        let (kx, ky, kz) = (self.kx, self.ky, self.kz);
         let a = a - self.origin;
         let b = b - self.origin;
         let c = c - self.origin;
-        let ax = a[kx] - self.sx * a[kz];
-        let ay = a[ky] - self.sy * a[kz];
-        let bx = b[kx] - self.sx * b[kz];
-        let by = b[ky] - self.sy * b[kz];
-        let cx = c[kx] - self.sx * c[kz];
-        let cy = c[ky] - self.sy * c[kz];
+        let ax = self.row_x.dot(a);
+        let ay = self.row_y.dot(a);
+        let bx = self.row_x.dot(b);
+        let by = self.row_y.dot(b);
+        let cx = self.row_x.dot(c);
+        let cy = self.row_y.dot(c);
         let mut e_u = cx * by - cy * bx;
         let mut e_v = ax * cy - ay * cx;
         let mut e_w = bx * ay - by * ax;
@@ -91,9 +100,9 @@ impl WatertightRay {
         if det == 0.0 {
             return None;
         }
-        let az = self.sz * a[kz];
-        let bz = self.sz * b[kz];
-        let cz = self.sz * c[kz];
+        let az = self.row_z.dot(a);
+        let bz = self.row_z.dot(b);
+        let cz = self.row_z.dot(c);
         let t_scaled = e_u * az + e_v * bz + e_w * cz;
         // Compare t·det against the range without dividing (sign-aware).
         if det > 0.0 {

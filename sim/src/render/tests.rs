@@ -6,7 +6,7 @@ use glam::{Quat, Vec3};
 use super::*;
 use crate::camera::{Camera, CameraModel};
 use crate::pose::Pose;
-use crate::raycast::shapes::{closed_cylinder, closed_cylinder_exit, tube_network};
+use crate::raycast::shapes::{closed_cylinder, closed_cylinder_exit, tube_network, y_bifurcation};
 
 const R: f32 = 8.0;
 const LEN: f32 = 80.0;
@@ -95,6 +95,81 @@ fn depth_is_exact_in_a_cylinder_for_both_models() {
             worst < 1e-3,
             "{:?}: worst depth error {worst} mm",
             camera.model
+        );
+    }
+}
+
+/// The first hit of a ray over every triangle of `mesh`, in f64 (Möller–Trumbore): an
+/// independent reference for the f32 watertight BVH path.
+fn exact_first_hit(mesh: &crate::mesh::TriMesh, origin: Vec3, dir: Vec3) -> Option<f64> {
+    let o = origin.as_dvec3();
+    let d = dir.as_dvec3();
+    let mut best: Option<f64> = None;
+    for t in 0..mesh.triangle_count() {
+        let [a, b, c] = mesh.triangle_positions(t).map(|p| p.as_dvec3());
+        let e1 = b - a;
+        let e2 = c - a;
+        let p = d.cross(e2);
+        let det = e1.dot(p);
+        if det.abs() < 1e-18 {
+            continue;
+        }
+        let inv = 1.0 / det;
+        let s = o - a;
+        let u = s.dot(p) * inv;
+        let q = s.cross(e1);
+        let v = d.dot(q) * inv;
+        let t_hit = e2.dot(q) * inv;
+        if u >= 0.0 && v >= 0.0 && u + v <= 1.0 && t_hit > 0.0 && best.is_none_or(|b| t_hit < b) {
+            best = Some(t_hit);
+        }
+    }
+    best
+}
+
+#[test]
+fn depth_is_exact_at_a_y_bifurcation_for_both_models() {
+    let mesh = y_bifurcation(8.0, 40.0, 32, 0.5);
+    let scene =
+        Scene::new(mesh.clone(), Appearance::default(), MucosaTexture::flat()).expect("valid");
+    // In the parent, looking down at the junction: rays hit the parent wall, the open junction
+    // and the daughters' walls.
+    let pose = Pose::looking(
+        Vec3::new(0.5, -0.5, -12.0),
+        Vec3::new(0.05, 0.1, -1.0),
+        Vec3::Y,
+    )
+    .expect("valid");
+    for camera in [
+        Camera::default_bronchoscope()
+            .scaled(40, 40)
+            .expect("valid"),
+        fisheye(40),
+    ] {
+        let renderer = CpuRenderer::new(&camera).expect("valid");
+        let frame = renderer.render(&scene, &pose, Channels::ALL);
+        let mut ids = std::collections::BTreeSet::new();
+        let mut worst = 0.0f64;
+        for (i, &dir) in renderer.rays().dirs_camera.iter().enumerate() {
+            if dir.z <= 0.0 {
+                continue;
+            }
+            let dir_world = pose.transform_vector(dir);
+            let expected = exact_first_hit(&mesh, pose.translation_mm, dir_world)
+                .map(|t| t * f64::from(dir.z))
+                .filter(|&z| z >= camera.near_mm && z <= camera.far_mm)
+                .unwrap_or(0.0);
+            worst = worst.max((f64::from(frame.depth_mm[i]) - expected).abs());
+            ids.insert(frame.branch_ids[i]);
+        }
+        assert!(
+            worst < 1e-3,
+            "{:?}: worst depth error {worst} mm",
+            camera.model
+        );
+        assert!(
+            ids.contains(&0) && ids.contains(&1) && ids.contains(&2),
+            "{ids:?}"
         );
     }
 }
