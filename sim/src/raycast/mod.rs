@@ -91,7 +91,11 @@ pub struct ClosestPoint {
 /// Traversal stack size: one entry per level is enough (see [`MAX_DEPTH`]).
 const STACK: usize = MAX_DEPTH as usize + 1;
 
+/// Most rays [`Bvh::intersect_packet`] takes at once (a 4×4 pixel tile).
+pub const PACKET_SIZE: usize = 16;
+
 /// A ray with what the box and triangle tests reuse.
+#[derive(Clone, Copy)]
 struct PreparedRay {
     origin: Vec3,
     inv_dir: Vec3,
@@ -99,6 +103,13 @@ struct PreparedRay {
 }
 
 impl PreparedRay {
+    /// Fills unused packet slots; never traversed.
+    const PLACEHOLDER: PreparedRay = PreparedRay {
+        origin: Vec3::ZERO,
+        inv_dir: Vec3::ZERO,
+        tri: WatertightRay::PLACEHOLDER,
+    };
+
     fn new(origin: Vec3, dir: Vec3) -> Option<Self> {
         if !(origin.is_finite() && dir.is_finite()) || dir == Vec3::ZERO {
             return None;
@@ -155,14 +166,15 @@ const INSIDE_DIRECTIONS: [Vec3; 3] = [
 ];
 
 impl Bvh {
-    /// The closest hit of `origin + t·dir` with `0 < t < t_max` (either side of a triangle).
+    /// The closest hit of `origin + t·dir` with `0 < t ≤ t_max` (either side of a triangle).
     /// `dir` need not be unit length (then `t_mm` is in units of `dir`). `None` for no hit, a zero
-    /// direction or non-finite input.
+    /// direction or non-finite input. Exact ties in `t` go to the lowest source triangle index, so
+    /// the answer does not depend on the BVH's layout or traversal order.
     pub fn intersect(&self, origin: Vec3, dir: Vec3, t_max: f32) -> Option<Hit> {
         self.intersect_range(origin, dir, 0.0, t_max)
     }
 
-    /// The closest hit with `t_min < t < t_max`.
+    /// The closest hit with `t_min < t ≤ t_max` (ties as in [`Bvh::intersect`]).
     pub fn intersect_range(&self, origin: Vec3, dir: Vec3, t_min: f32, t_max: f32) -> Option<Hit> {
         let ray = PreparedRay::new(origin, dir)?;
         let mut best_t = t_max;
@@ -176,14 +188,13 @@ impl Bvh {
         loop {
             if node.count > 0 {
                 let first = node.left_or_first as usize;
-                for (k, tri) in self.triangles[first..first + node.count as usize]
-                    .iter()
-                    .enumerate()
-                {
+                for tri in &self.triangles[first..first + node.count as usize] {
                     let (a, b, c) = corners(tri);
-                    if let Some(h) = ray.tri.intersect(a, b, c, t_min, best_t) {
+                    if let Some(h) = ray.tri.intersect(a, b, c, t_min, best_t)
+                        && (h.t < best_t || best.is_none_or(|(i, _, _)| tri.triangle < i))
+                    {
                         best_t = h.t;
-                        best = Some(((first + k) as u32, h.u, h.v));
+                        best = Some((tri.triangle, h.u, h.v));
                     }
                 }
             } else {
@@ -219,9 +230,9 @@ impl Bvh {
             // Pop the next node the ray may still reach before the best hit.
             loop {
                 if sp == 0 {
-                    return best.map(|(leaf_index, u, v)| Hit {
+                    return best.map(|(triangle, u, v)| Hit {
                         t_mm: best_t,
-                        triangle: self.triangles[leaf_index as usize].triangle,
+                        triangle,
                         u,
                         v,
                     });
@@ -236,7 +247,154 @@ impl Bvh {
         }
     }
 
-    /// True when `origin + t·dir` hits any triangle with `0 < t < t_max` (stops at the first).
+    /// Closest hits of up to [`PACKET_SIZE`] rays that share one origin (a tile of primary rays),
+    /// traversing the hierarchy once for all of them: `hits[i]` gets exactly what
+    /// `intersect_range(origin, dirs[i], t_min[i], t_max[i])` returns (same tie rule), at a
+    /// fraction of the cost when the rays are coherent. Rays past `PACKET_SIZE` or past the
+    /// shortest slice are left untouched. Directions need not be unit length.
+    ///
+    /// A node is skipped for the whole packet when it lies farther from the origin than every
+    /// ray's current best hit, otherwise it is entered if any ray enters its box; as in Wald et
+    /// al. (2001, "Interactive rendering with coherent ray tracing"), the scan starts at the first
+    /// ray that entered the parent, since rays that missed a box miss its children too.
+    pub fn intersect_packet(
+        &self,
+        origin: Vec3,
+        dirs: &[Vec3],
+        t_min: &[f32],
+        t_max: &[f32],
+        hits: &mut [Option<Hit>],
+    ) {
+        let n = dirs
+            .len()
+            .min(t_min.len())
+            .min(t_max.len())
+            .min(hits.len())
+            .min(PACKET_SIZE);
+        // Compact the valid rays into the first `m` slots.
+        let mut slot = [0usize; PACKET_SIZE];
+        let mut prepared = [PreparedRay::PLACEHOLDER; PACKET_SIZE];
+        let mut length = [0f32; PACKET_SIZE];
+        let mut lo = [0f32; PACKET_SIZE];
+        let mut best_t = [0f32; PACKET_SIZE];
+        let mut best: [Option<(u32, f32, f32)>; PACKET_SIZE] = [None; PACKET_SIZE];
+        let mut m = 0;
+        for i in 0..n {
+            hits[i] = None;
+            if let Some(r) = PreparedRay::new(origin, dirs[i]) {
+                slot[m] = i;
+                prepared[m] = r;
+                length[m] = dirs[i].length();
+                lo[m] = t_min[i];
+                best_t[m] = t_max[i];
+                m += 1;
+            }
+        }
+        if m == 0 || !origin.is_finite() {
+            return;
+        }
+        // The farthest any ray may still reach, in millimetres: a node farther from the origin
+        // than this is behind every ray's best hit.
+        let reach = |best_t: &[f32; PACKET_SIZE]| {
+            (0..m).fold(f32::NEG_INFINITY, |acc, k| acc.max(best_t[k] * length[k]))
+        };
+        let mut max_t = reach(&best_t);
+        let nodes = &self.nodes;
+
+        // First ray at or after `first` that enters `node` before its best hit, with its entry.
+        let scan = |node: &BvhNode, first: usize, best_t: &[f32; PACKET_SIZE], max_t: f32| {
+            let d2 = box_distance_squared(node, origin);
+            if d2 > max_t * max_t {
+                return None;
+            }
+            (first..m).find_map(|k| prepared[k].enter(node, lo[k], best_t[k]).map(|t| (k, t)))
+        };
+
+        let Some((k0, _)) = scan(&nodes[0], 0, &best_t, max_t) else {
+            return;
+        };
+        let mut stack = [(0u32, 0u8); STACK];
+        let mut sp = 0usize;
+        let mut node = &nodes[0];
+        let mut first = k0;
+        loop {
+            if node.count > 0 {
+                let start = node.left_or_first as usize;
+                let leaf = &self.triangles[start..start + node.count as usize];
+                for k in first..m {
+                    // The first ray is known to enter; the others are checked before the tests.
+                    if k != first && prepared[k].enter(node, lo[k], best_t[k]).is_none() {
+                        continue;
+                    }
+                    for tri in leaf {
+                        let (a, b, c) = corners(tri);
+                        if let Some(h) = prepared[k].tri.intersect(a, b, c, lo[k], best_t[k])
+                            && (h.t < best_t[k] || best[k].is_none_or(|(i, _, _)| tri.triangle < i))
+                        {
+                            best_t[k] = h.t;
+                            best[k] = Some((tri.triangle, h.u, h.v));
+                        }
+                    }
+                }
+                max_t = reach(&best_t);
+            } else {
+                let l = node.left_or_first as usize;
+                let left = scan(&nodes[l], first, &best_t, max_t);
+                let right = scan(&nodes[l + 1], first, &best_t, max_t);
+                match (left, right) {
+                    (Some((kl, tl)), Some((kr, tr))) => {
+                        // Nearer child first, judged by the lower-indexed ray's entry.
+                        let left_first = if kl == kr { tl <= tr } else { kl < kr };
+                        let (near, near_k, far, far_k) = if left_first {
+                            (l, kl, l + 1, kr)
+                        } else {
+                            (l + 1, kr, l, kl)
+                        };
+                        stack[sp] = (far as u32, far_k as u8);
+                        sp += 1;
+                        node = &nodes[near];
+                        first = near_k;
+                        continue;
+                    }
+                    (Some((kl, _)), None) => {
+                        node = &nodes[l];
+                        first = kl;
+                        continue;
+                    }
+                    (None, Some((kr, _))) => {
+                        node = &nodes[l + 1];
+                        first = kr;
+                        continue;
+                    }
+                    (None, None) => {}
+                }
+            }
+            // Pop the next node some ray may still reach before its best hit.
+            loop {
+                if sp == 0 {
+                    for k in 0..m {
+                        hits[slot[k]] = best[k].map(|(triangle, u, v)| Hit {
+                            t_mm: best_t[k],
+                            triangle,
+                            u,
+                            v,
+                        });
+                    }
+                    return;
+                }
+                sp -= 1;
+                let (n_idx, k) = stack[sp];
+                let candidate = &nodes[n_idx as usize];
+                if let Some((k, _)) = scan(candidate, usize::from(k), &best_t, max_t) {
+                    node = candidate;
+                    first = k;
+                    break;
+                }
+            }
+        }
+    }
+
+    /// True when `origin + t·dir` hits any triangle with `0 < t ≤ t_max` (stops at the first).
     pub fn occluded(&self, origin: Vec3, dir: Vec3, t_max: f32) -> bool {
         let Some(ray) = PreparedRay::new(origin, dir) else {
             return false;

@@ -35,6 +35,14 @@ fn axis(k: usize) -> Vec3 {
 }
 
 impl WatertightRay {
+    /// A ray that is never intersected (fills unused packet slots).
+    pub const PLACEHOLDER: WatertightRay = WatertightRay {
+        origin: Vec3::ZERO,
+        row_x: Vec3::ZERO,
+        row_y: Vec3::ZERO,
+        row_z: Vec3::ZERO,
+    };
+
     /// Prepares `origin + t·dir`; `dir` need not be unit length but must not be zero.
     pub fn new(origin: Vec3, dir: Vec3) -> Self {
         let a = dir.abs();
@@ -63,7 +71,8 @@ impl WatertightRay {
         }
     }
 
-    /// Intersects the triangle `(a, b, c)` (either side), accepting `t` in `(t_min, t_max)`.
+    /// Intersects the triangle `(a, b, c)` (either side), accepting `t` in `(t_min, t_max]` (the
+    /// closed upper end lets closest-hit searches break exact ties by triangle index).
     /// Edges and vertices shared by two triangles are never missed by both (the test is
     /// watertight); a ray exactly through a shared edge may report both.
     #[inline]
@@ -106,10 +115,10 @@ impl WatertightRay {
         let t_scaled = e_u * az + e_v * bz + e_w * cz;
         // Compare t·det against the range without dividing (sign-aware).
         if det > 0.0 {
-            if t_scaled <= t_min * det || t_scaled >= t_max * det {
+            if t_scaled <= t_min * det || t_scaled > t_max * det {
                 return None;
             }
-        } else if t_scaled >= t_min * det || t_scaled <= t_max * det {
+        } else if t_scaled >= t_min * det || t_scaled < t_max * det {
             return None;
         }
         let inv_det = 1.0 / det;

@@ -7,7 +7,11 @@ use super::shading::{cartilage_ring, encode_srgb8, mucosa_albedo, vignetting, we
 use super::{Channels, Frame, RenderError, Scene};
 use crate::camera::{Camera, RayTable};
 use crate::pose::Pose;
-use crate::raycast::Hit;
+use crate::raycast::{Hit, PACKET_SIZE};
+
+/// Pixel rows per parallel work item, and the side of the square ray packets within them.
+const TILE: usize = 4;
+const _: () = assert!(TILE * TILE == PACKET_SIZE);
 
 /// The frame-wide part of a ray cast: where the camera is and its clip range.
 #[derive(Clone, Copy)]
@@ -44,6 +48,53 @@ impl View {
             self.far_mm * inv_z,
         )?;
         Some((hit, dir_world))
+    }
+
+    /// Casts a block of whole image rows (at most [`TILE`] of them, `width` pixels each) in
+    /// `TILE`×`TILE` packets and hands every pixel's result to `emit(index in block, result)`.
+    /// Each pixel's result equals [`View::cast`]'s (the packet traversal finds the same hits).
+    fn cast_block(
+        &self,
+        scene: &Scene,
+        dirs_camera: &[Vec3],
+        width: usize,
+        mut emit: impl FnMut(usize, Option<(Hit, Vec3)>),
+    ) {
+        let rows = dirs_camera.len() / width.max(1);
+        for tile_x in (0..width).step_by(TILE) {
+            let mut index = [0usize; PACKET_SIZE];
+            let mut dir_world = [Vec3::ZERO; PACKET_SIZE];
+            let mut t_min = [0f32; PACKET_SIZE];
+            let mut t_max = [0f32; PACKET_SIZE];
+            let mut count = 0;
+            for r in 0..rows {
+                for c in tile_x..(tile_x + TILE).min(width) {
+                    let i = r * width + c;
+                    let d = dirs_camera[i];
+                    if d.z.is_nan() || d.z <= 0.0 {
+                        emit(i, None);
+                        continue;
+                    }
+                    let inv_z = 1.0 / d.z;
+                    index[count] = i;
+                    dir_world[count] = self.world_from_camera * d;
+                    t_min[count] = self.near_mm * inv_z;
+                    t_max[count] = self.far_mm * inv_z;
+                    count += 1;
+                }
+            }
+            let mut hits = [None; PACKET_SIZE];
+            scene.bvh.intersect_packet(
+                self.origin_mm,
+                &dir_world[..count],
+                &t_min[..count],
+                &t_max[..count],
+                &mut hits[..count],
+            );
+            for j in 0..count {
+                emit(index[j], hits[j].map(|h| (h, dir_world[j])));
+            }
+        }
     }
 }
 
@@ -195,12 +246,12 @@ impl CpuRenderer {
         if !needs_hits {
             frame
                 .depth_mm
-                .par_chunks_mut(w)
-                .zip(dirs.par_chunks(w))
-                .for_each(|(depth_row, dir_row)| {
-                    for (d, &dir) in depth_row.iter_mut().zip(dir_row) {
-                        *d = view.cast(scene, dir).map_or(0.0, |(h, _)| h.t_mm * dir.z);
-                    }
+                .par_chunks_mut(w * TILE)
+                .zip(dirs.par_chunks(w * TILE))
+                .for_each(|(depth_block, dir_block)| {
+                    view.cast_block(scene, dir_block, w, |i, r| {
+                        depth_block[i] = r.map_or(0.0, |(h, _)| h.t_mm * dir_block[i].z);
+                    });
                 });
             frame.rgb.clear();
             frame.normals_camera.clear();
@@ -211,16 +262,14 @@ impl CpuRenderer {
         let mut hits: Vec<Option<PixelHit>> = vec![None; n];
         frame
             .depth_mm
-            .par_chunks_mut(w)
-            .zip(hits.par_chunks_mut(w))
-            .zip(dirs.par_chunks(w))
-            .for_each(|((depth_row, hit_row), dir_row)| {
-                for ((d, slot), &dir) in depth_row.iter_mut().zip(hit_row).zip(dir_row) {
-                    *slot = view
-                        .cast(scene, dir)
-                        .map(|(hit, dir_world)| PixelHit { hit, dir_world });
-                    *d = slot.map_or(0.0, |p| p.hit.t_mm * dir.z);
-                }
+            .par_chunks_mut(w * TILE)
+            .zip(hits.par_chunks_mut(w * TILE))
+            .zip(dirs.par_chunks(w * TILE))
+            .for_each(|((depth_block, hit_block), dir_block)| {
+                view.cast_block(scene, dir_block, w, |i, r| {
+                    hit_block[i] = r.map(|(hit, dir_world)| PixelHit { hit, dir_world });
+                    depth_block[i] = r.map_or(0.0, |(h, _)| h.t_mm * dir_block[i].z);
+                });
             });
 
         if channels.rgb {
@@ -332,22 +381,31 @@ impl DepthRenderer {
                         expected: n,
                     });
                 }
-                for ((d, id), &dir) in depth_mm.iter_mut().zip(ids.iter_mut()).zip(dirs) {
-                    match view.cast(scene, dir) {
+                let w = self.camera.width as usize;
+                for ((depth_block, id_block), dir_block) in depth_mm
+                    .chunks_mut(w * TILE)
+                    .zip(ids.chunks_mut(w * TILE))
+                    .zip(dirs.chunks(w * TILE))
+                {
+                    view.cast_block(scene, dir_block, w, |i, r| match r {
                         Some((hit, _)) => {
-                            *d = hit.t_mm * dir.z;
-                            *id = hit_branch(scene, &hit);
+                            depth_block[i] = hit.t_mm * dir_block[i].z;
+                            id_block[i] = hit_branch(scene, &hit);
                         }
                         None => {
-                            *d = 0.0;
-                            *id = Frame::NO_BRANCH;
+                            depth_block[i] = 0.0;
+                            id_block[i] = Frame::NO_BRANCH;
                         }
-                    }
+                    });
                 }
             }
             None => {
-                for (d, &dir) in depth_mm.iter_mut().zip(dirs) {
-                    *d = view.cast(scene, dir).map_or(0.0, |(h, _)| h.t_mm * dir.z);
+                let w = self.camera.width as usize;
+                for (depth_block, dir_block) in depth_mm.chunks_mut(w * TILE).zip(dirs.chunks(w * TILE))
+                {
+                    view.cast_block(scene, dir_block, w, |i, r| {
+                        depth_block[i] = r.map_or(0.0, |(h, _)| h.t_mm * dir_block[i].z);
+                    });
                 }
             }
         }
