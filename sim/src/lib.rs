@@ -11,6 +11,7 @@
 //! poses are `world_from_camera`; every random draw comes from [`seed::stream`].
 //!
 
+pub mod airway;
 pub mod anatomy;
 pub mod seed;
 pub mod mesh;

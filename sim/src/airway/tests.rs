@@ -1,0 +1,265 @@
+//! Tests of the `Airway` as a whole: construction checks, branch lookup, landmarks, and the
+//! folder round trip with its failure modes. Per-format and per-query tests sit in their files.
+
+use glam::Vec3;
+use rand::Rng;
+
+use super::fixtures::{capped_tube, random_tree, small_tree, tube_mesh};
+use super::*;
+use crate::seed::stream;
+
+fn small_airway() -> Airway {
+    let tree = small_tree();
+    let mesh = tube_mesh(&tree);
+    Airway::new(tree, mesh).expect("fixture is valid")
+}
+
+/// The field named by an `Invalid` error from `Airway::new`.
+fn invalid_field(tree: AirwayTree, mesh: TriMesh) -> String {
+    match Airway::new(tree, mesh) {
+        Err(AirwayError::Invalid { field, .. }) => field,
+        Err(other) => panic!("expected Invalid, got {other}"),
+        Ok(_) => panic!("expected an error"),
+    }
+}
+
+#[test]
+fn new_rejects_broken_trees_naming_the_field() {
+    let cases: Vec<(&str, Box<dyn Fn(&mut AirwayTree)>)> = vec![
+        ("tree.branches", Box::new(|t| t.branches.clear())),
+        ("tree.branches[2].id", Box::new(|t| t.branches[2].id = 7)),
+        // The parent's children list is checked first, so the mismatch is reported there.
+        ("tree.branches[0].children[0]", Box::new(|t| t.branches[1].parent = None)),
+        (
+            "tree.branches[3].parent",
+            Box::new(|t| {
+                t.branches[3].parent = Some(1);
+                t.branches[2].children.retain(|&c| c != 3);
+            }),
+        ),
+        ("tree.branches[0].children[1]", Box::new(|t| t.branches[0].children[1] = 3)),
+        ("tree.branches[0].children[1]", Box::new(|t| t.branches[0].children[1] = 99)),
+        ("tree.branches[2].generation", Box::new(|t| t.branches[2].generation = 4)),
+        ("tree.branches[0].horsfield_order", Box::new(|t| t.branches[0].horsfield_order = 1)),
+        ("tree.branches[3].points_mm", Box::new(|t| t.branches[3].points_mm.truncate(1))),
+        ("tree.branches[3].radii_mm", Box::new(|t| t.branches[3].radii_mm.push(1.0))),
+        ("tree.branches[1].points_mm[2]", Box::new(|t| t.branches[1].points_mm[2].y = f32::NAN)),
+        ("tree.branches[4].radii_mm[1]", Box::new(|t| t.branches[4].radii_mm[1] = -1.0)),
+        ("tree.branches[4].radii_mm[0]", Box::new(|t| t.branches[4].radii_mm[0] = f32::INFINITY)),
+    ];
+    for (expected, break_it) in cases {
+        let mut tree = small_tree();
+        break_it(&mut tree);
+        assert_eq!(invalid_field(tree, TriMesh::default()), expected);
+    }
+}
+
+#[test]
+fn new_rejects_broken_meshes_naming_the_field() {
+    let cases: Vec<(&str, Box<dyn Fn(&mut TriMesh)>)> = vec![
+        ("mesh.normals", Box::new(|m| { m.normals.pop(); })),
+        ("mesh.branch_ids", Box::new(|m| { m.branch_ids.pop(); })),
+        ("mesh.surface_coords", Box::new(|m| { m.surface_coords.pop(); })),
+        ("mesh.positions_mm[5]", Box::new(|m| m.positions_mm[5].x = f32::NAN)),
+        ("mesh.normals[3]", Box::new(|m| m.normals[3] *= 1.01)),
+        ("mesh.normals[4]", Box::new(|m| m.normals[4] = Vec3::ZERO)),
+        ("mesh.branch_ids[6]", Box::new(|m| m.branch_ids[6] = 5)),
+        ("mesh.surface_coords[2][1]", Box::new(|m| m.surface_coords[2][1] = f32::NAN)),
+        ("mesh.triangles[7]", Box::new(|m| m.triangles[7][2] = 1_000_000)),
+    ];
+    for (expected, break_it) in cases {
+        let tree = small_tree();
+        let mut mesh = tube_mesh(&tree);
+        break_it(&mut mesh);
+        assert_eq!(invalid_field(tree, mesh), expected);
+    }
+}
+
+#[test]
+fn landmarks_are_the_named_branches_in_id_order() {
+    let airway = small_airway();
+    let names: Vec<(BranchId, &str)> = airway
+        .landmarks()
+        .iter()
+        .map(|l| (l.branch, l.name.as_str()))
+        .collect();
+    assert_eq!(names, [(0, "Trachea"), (1, "RMB"), (2, "LMB"), (3, "LUL")]);
+    for l in airway.landmarks() {
+        assert_eq!(l.points_mm, airway.tree().branches[l.branch as usize].points_mm);
+    }
+}
+
+#[test]
+fn branch_at_finds_the_branch_around_points_inside_each_lumen() {
+    let airway = small_airway();
+    let mut rng = stream(1, "test.airway.branch_at", 0);
+    for b in &airway.tree().branches {
+        for (w, r) in b.points_mm.windows(2).zip(b.radii_mm.windows(2)) {
+            let axis = (w[1] - w[0]).normalize();
+            let side = axis.any_orthonormal_vector();
+            // Away from the segment ends, where neighbouring branches' lumens overlap.
+            for _ in 0..20 {
+                let f: f32 = rng.random_range(0.35..0.65);
+                let angle: f32 = rng.random_range(0.0..std::f32::consts::TAU);
+                let offset = glam::Quat::from_axis_angle(axis, angle) * side;
+                let radius = r[0] + (r[1] - r[0]) * f;
+                let depth: f32 = rng.random_range(0.0..0.5);
+                let p = w[0] + (w[1] - w[0]) * f + offset * radius * depth;
+                assert_eq!(airway.branch_at(p), Some(b.id), "branch {} point {p}", b.id);
+            }
+        }
+    }
+    // Far outside every lumen.
+    assert_eq!(airway.branch_at(Vec3::new(0.0, 60.0, 50.0)), None);
+    assert_eq!(airway.branch_at(Vec3::splat(f32::NAN)), None);
+    assert_eq!(airway.branch_at_with_tolerance(Vec3::ZERO, -0.5), None);
+}
+
+#[test]
+fn branch_at_prefers_the_lumen_the_point_is_in_over_the_nearest_centerline() {
+    // A wide parent beside a thin daughter: a point 8 mm from the parent axis (inside its 10 mm
+    // lumen) but 5 mm from the thin daughter's axis (outside its 1 mm lumen) is in the parent,
+    // although the daughter's centerline is nearer.
+    use super::fixtures::branch;
+    let tree = AirwayTree {
+        seed: 0,
+        params: crate::anatomy::TreeParams::adult(),
+        branches: vec![
+            branch(0, None, None, vec![1], 0, 2, None,
+                vec![Vec3::new(0.0, 0.0, 50.0), Vec3::ZERO], vec![10.0, 10.0]),
+            branch(1, None, Some(0), vec![], 1, 1, None,
+                vec![Vec3::ZERO, Vec3::new(13.0, 0.0, 30.0)], vec![1.0, 1.0]),
+        ],
+    };
+    let airway = Airway::new(tree, TriMesh::default()).expect("valid");
+    let p = Vec3::new(8.0, 0.0, 25.0);
+    let nearest = airway.nearest_centerline(p).expect("finite");
+    assert_eq!(nearest.branch, 1, "the daughter's centerline is the nearer one");
+    assert_eq!(airway.branch_at(p), Some(0));
+}
+
+#[test]
+fn distance_to_centerline_matches_the_nearest_hit() {
+    let airway = Airway::new(random_tree(3, 40), TriMesh::default()).expect("valid");
+    let mut rng = stream(3, "test.airway.distance", 0);
+    for _ in 0..200 {
+        let p = Vec3::new(
+            rng.random_range(-80.0..80.0),
+            rng.random_range(-80.0..80.0),
+            rng.random_range(-150.0..120.0),
+        );
+        let hit = airway.nearest_centerline(p).expect("finite");
+        assert_eq!(airway.distance_to_centerline_mm(p), Some(hit.distance_mm));
+    }
+    assert_eq!(airway.distance_to_centerline_mm(Vec3::new(f32::INFINITY, 0.0, 0.0)), None);
+}
+
+#[test]
+fn save_load_round_trip_is_exact() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    for airway in [
+        small_airway(),
+        Airway::new(random_tree(9, 60), TriMesh::default()).expect("valid"),
+    ] {
+        airway.save(dir.path()).expect("save");
+        let back = Airway::load(dir.path()).expect("load");
+        assert_eq!(back.tree(), airway.tree());
+        let (a, b) = (airway.mesh(), back.mesh());
+        let bits = |v: &[Vec3]| -> Vec<[u32; 3]> {
+            v.iter().map(|p| [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()]).collect()
+        };
+        assert_eq!(bits(&a.positions_mm), bits(&b.positions_mm));
+        assert_eq!(bits(&a.normals), bits(&b.normals));
+        assert_eq!(a.branch_ids, b.branch_ids);
+        let coord_bits = |m: &TriMesh| -> Vec<[u32; 2]> {
+            m.surface_coords.iter().map(|c| c.map(f32::to_bits)).collect()
+        };
+        assert_eq!(coord_bits(a), coord_bits(b));
+        assert_eq!(a.triangles, b.triangles);
+        // No temporary files are left behind.
+        let mut names: Vec<String> = std::fs::read_dir(dir.path())
+            .expect("list")
+            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        assert_eq!(names, ["airway.glb", "airway.json", "airway.ply"]);
+    }
+}
+
+#[test]
+fn the_same_airway_gives_byte_identical_files() {
+    let (d1, d2) = (tempfile::tempdir().expect("dir"), tempfile::tempdir().expect("dir"));
+    small_airway().save(d1.path()).expect("save");
+    small_airway().save(d2.path()).expect("save");
+    for name in [json::FILE_NAME, ply::FILE_NAME, glb::FILE_NAME] {
+        let a = std::fs::read(d1.path().join(name)).expect("read");
+        let b = std::fs::read(d2.path().join(name)).expect("read");
+        assert!(!a.is_empty());
+        assert!(a == b, "{name} differs between two saves of the same airway");
+    }
+}
+
+#[test]
+fn load_reports_missing_and_corrupt_files_naming_them() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let err = Airway::load(dir.path()).expect_err("empty folder");
+    assert!(matches!(&err, AirwayError::Missing { path } if path.ends_with("airway.json")), "{err}");
+    assert!(err.to_string().ends_with(&dir.path().join("airway.json").display().to_string()));
+
+    small_airway().save(dir.path()).expect("save");
+    std::fs::remove_file(dir.path().join("airway.ply")).expect("remove");
+    let err = Airway::load(dir.path()).expect_err("no ply");
+    assert!(matches!(&err, AirwayError::Missing { path } if path.ends_with("airway.ply")), "{err}");
+
+    // A mesh whose branch ids name branches the tree does not have.
+    let tree = small_tree();
+    let mesh = capped_tube(Vec3::ZERO, Vec3::Z, 1.0, 8, 1, 4);
+    Airway::new(tree.clone(), mesh).expect("valid").save(dir.path()).expect("save");
+    let mut fewer = tree;
+    fewer.branches.truncate(1);
+    fewer.branches[0].children.clear();
+    fewer.branches[0].horsfield_order = 1;
+    std::fs::write(dir.path().join("airway.json"), json::encode(&fewer)).expect("write");
+    let err = Airway::load(dir.path()).expect_err("branch ids out of range");
+    match &err {
+        AirwayError::InvalidField { field, path, .. } => {
+            assert_eq!(field, "branch_ids[0]");
+            assert!(path.ends_with("airway.ply"));
+        }
+        other => panic!("expected InvalidField, got {other}"),
+    }
+}
+
+#[test]
+fn truncated_and_garbled_folders_give_errors_not_panics() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let airway = small_airway();
+    airway.save(dir.path()).expect("save");
+    let json_bytes = std::fs::read(dir.path().join("airway.json")).expect("read");
+    let ply_bytes = std::fs::read(dir.path().join("airway.ply")).expect("read");
+    let mut rng = stream(5, "test.airway.garble", 0);
+    for (name, good) in [("airway.json", &json_bytes), ("airway.ply", &ply_bytes)] {
+        // Every truncation of the header region and a sample of the body.
+        // (Cutting only trailing whitespace off the JSON leaves it valid, so cuts stop before.)
+        let end = good.trim_ascii_end().len();
+        let mut cuts: Vec<usize> = (0..end.min(1200)).collect();
+        cuts.extend((0..200).map(|_| rng.random_range(0..end)));
+        for cut in cuts {
+            std::fs::write(dir.path().join(name), &good[..cut]).expect("write");
+            assert!(Airway::load(dir.path()).is_err(), "{name} cut at {cut} loaded");
+        }
+        // Random byte flips: may load (a flipped mantissa bit is still a valid file) but must
+        // never panic.
+        for _ in 0..300 {
+            let mut bad = good.clone();
+            for _ in 0..rng.random_range(1..4) {
+                let i = rng.random_range(0..bad.len());
+                bad[i] ^= 1 << rng.random_range(0..8);
+            }
+            std::fs::write(dir.path().join(name), &bad).expect("write");
+            let _ = Airway::load(dir.path());
+        }
+        std::fs::write(dir.path().join(name), good).expect("restore");
+    }
+    Airway::load(dir.path()).expect("restored folder loads");
+}
