@@ -254,11 +254,11 @@ pub fn encode(airway: &Airway) -> Result<Vec<u8>, AirwayError> {
     });
     let mut root_children = Vec::new();
 
-    let lumen_material = material(&mut root, "airway mucosa", LUMEN_RGBA, true);
     let line_material = material(&mut root, "centerline", CENTERLINE_RGBA, false);
 
     // The lumen mesh; glTF accessors must not be empty, so an empty mesh is left out.
     if mesh.vertex_count() > 0 && mesh.triangle_count() > 0 {
+        let lumen_material = material(&mut root, "airway mucosa", LUMEN_RGBA, true);
         let v = mesh.vertex_count();
         let positions_m: Vec<[f32; 3]> = mesh.positions_mm.iter().map(|&p| metres(p)).collect();
         let start = bin.bytes.len();
@@ -470,4 +470,207 @@ fn container(mut json_bytes: Vec<u8>, mut bin: Vec<u8>) -> Result<Vec<u8>, Airwa
     }
     out.extend_from_slice(&bin);
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::process::Command;
+
+    use ::gltf as reader;
+    use glam::Vec3;
+
+    use super::*;
+    use crate::airway::fixtures::{small_tree, tube_mesh};
+
+    fn small_airway() -> Airway {
+        let tree = small_tree();
+        let mesh = tube_mesh(&tree);
+        Airway::new(tree, mesh).expect("valid fixture")
+    }
+
+    fn u32_at(bytes: &[u8], at: usize) -> u32 {
+        u32::from_le_bytes([bytes[at], bytes[at + 1], bytes[at + 2], bytes[at + 3]])
+    }
+
+    fn extras_json(extras: &json::Extras) -> serde_json::Value {
+        let raw = extras.as_ref().expect("extras present");
+        serde_json::from_str(raw.get()).expect("extras are JSON")
+    }
+
+    #[test]
+    fn container_chunks_are_aligned_and_sized() {
+        let bytes = encode(&small_airway()).expect("encode");
+        assert_eq!(&bytes[..4], b"glTF");
+        assert_eq!(u32_at(&bytes, 4), 2);
+        assert_eq!(u32_at(&bytes, 8) as usize, bytes.len());
+        let json_len = u32_at(&bytes, 12) as usize;
+        assert_eq!(&bytes[16..20], b"JSON");
+        assert_eq!(json_len % 4, 0);
+        let bin_at = 20 + json_len;
+        let bin_len = u32_at(&bytes, bin_at) as usize;
+        assert_eq!(&bytes[bin_at + 4..bin_at + 8], b"BIN\0");
+        assert_eq!(bin_len % 4, 0);
+        assert_eq!(bin_at + 8 + bin_len, bytes.len());
+    }
+
+    #[test]
+    fn reread_with_the_gltf_crate() {
+        let airway = small_airway();
+        let (tree, mesh) = (airway.tree(), airway.mesh());
+        let bytes = encode(&airway).expect("encode");
+        let (doc, buffers, _) = reader::import_slice(&bytes).expect("gltf reads it");
+        let data = |b: reader::Buffer<'_>| Some(&*buffers[b.index()]);
+
+        let scene = doc.default_scene().expect("default scene");
+        let roots: Vec<_> = scene.nodes().collect();
+        assert_eq!(roots.len(), 1);
+        let root = &roots[0];
+        assert_eq!(root.name(), Some("airway"));
+        let m = root.transform().matrix();
+        // Columns: LPS x → X, LPS y → −Z, LPS z → Y.
+        assert_eq!(m, [[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]]);
+        let gltf_from_lps = glam::Mat4::from_cols_array(&GLTF_FROM_LPS);
+        assert_eq!(gltf_from_lps.transform_vector3(Vec3::new(1.0, 2.0, 3.0)), Vec3::new(1.0, 3.0, -2.0));
+        assert_eq!(gltf_from_lps.determinant(), 1.0);
+
+        let tree_extras = extras_json(root.extras());
+        assert_eq!(tree_extras["schema"], SCHEMA);
+        assert_eq!(tree_extras["seed"], 42);
+        assert_eq!(tree_extras["branches"].as_array().map(Vec::len), Some(tree.branches.len()));
+        assert_eq!(tree_extras["branches"][3]["name"], "LUL");
+        assert_eq!(tree_extras["branches"][3]["parent"], 2);
+        assert_eq!(tree_extras["branches"][3]["generation"], 2);
+        assert_eq!(tree_extras["branches"][3]["lobe"], "LUL");
+        assert_eq!(tree_extras["branches"][0]["parent"], serde_json::Value::Null);
+
+        let children: Vec<_> = root.children().collect();
+        assert_eq!(children.iter().map(|c| c.name()).collect::<Vec<_>>(), [Some("lumen"), Some("centerlines")]);
+
+        // The lumen.
+        let lumen = children[0].mesh().expect("lumen mesh");
+        let prim = lumen.primitives().next().expect("one primitive");
+        assert_eq!(prim.mode(), reader::mesh::Mode::Triangles);
+        let material = prim.material();
+        assert!(material.double_sided());
+        let r = prim.reader(data);
+        let positions: Vec<[f32; 3]> = r.read_positions().expect("positions").collect();
+        assert_eq!(positions.len(), mesh.vertex_count());
+        for (p_m, p_mm) in positions.iter().zip(&mesh.positions_mm) {
+            assert!((Vec3::from_array(*p_m) * 1000.0).distance(*p_mm) < 1e-4);
+        }
+        let position = prim.get(&reader::Semantic::Positions).expect("POSITION");
+        let (lo, hi) = bounds(positions.iter().copied());
+        let as_f32 = |v: serde_json::Value| -> Vec<f32> {
+            v.as_array().expect("array").iter().map(|x| x.as_f64().expect("number") as f32).collect()
+        };
+        assert_eq!(as_f32(position.min().expect("min")), lo);
+        assert_eq!(as_f32(position.max().expect("max")), hi);
+        for n in r.read_normals().expect("normals") {
+            assert!((Vec3::from_array(n).length() - 1.0).abs() < 1e-6);
+        }
+        let indices: Vec<u32> = r.read_indices().expect("indices").into_u32().collect();
+        assert_eq!(indices, mesh.triangles.iter().flatten().copied().collect::<Vec<_>>());
+        let branch = prim
+            .get(&reader::Semantic::Extras("BRANCH".to_owned()))
+            .expect("_BRANCH attribute");
+        assert_eq!(branch.count(), mesh.vertex_count());
+        assert_eq!(branch.data_type(), reader::accessor::DataType::F32);
+        let view = branch.view().expect("view");
+        let raw = &buffers[0][view.offset() + branch.offset()..][..4 * branch.count()];
+        let ids: Vec<u32> = raw.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as u32).collect();
+        assert_eq!(ids, mesh.branch_ids);
+
+        // Centerlines: one named node and LINES primitive per branch.
+        let lines: Vec<_> = children[1].children().collect();
+        assert_eq!(lines.len(), tree.branches.len());
+        for (node, b) in lines.iter().zip(&tree.branches) {
+            let expected = b.name.clone().unwrap_or_else(|| format!("branch {}", b.id));
+            assert_eq!(node.name(), Some(expected.as_str()));
+            assert_eq!(extras_json(node.extras())["id"], b.id);
+            let prim = node.mesh().expect("mesh").primitives().next().expect("primitive");
+            assert_eq!(prim.mode(), reader::mesh::Mode::Lines);
+            let r = prim.reader(data);
+            let points: Vec<Vec3> = r.read_positions().expect("positions").map(|p| Vec3::from_array(p) * 1000.0).collect();
+            assert_eq!(points.len(), b.points_mm.len());
+            for (p, q) in points.iter().zip(&b.points_mm) {
+                assert!(p.distance(*q) < 1e-4);
+            }
+            let idx: Vec<u32> = r.read_indices().expect("indices").into_u32().collect();
+            assert_eq!(idx.len(), 2 * (b.points_mm.len() - 1));
+            assert!(idx.chunks(2).enumerate().all(|(k, pair)| pair == [k as u32, k as u32 + 1]));
+        }
+
+        // Buffer views: aligned, strides on vertex data only, targets set.
+        for view in doc.views() {
+            assert_eq!(view.offset() % 4, 0, "{:?}", view.name());
+            match view.target() {
+                Some(reader::buffer::Target::ArrayBuffer) => {
+                    let stride = view.stride().expect("vertex views have byteStride");
+                    assert!(stride >= 4 && stride % 4 == 0);
+                }
+                Some(reader::buffer::Target::ElementArrayBuffer) => assert_eq!(view.stride(), None),
+                None => panic!("view {:?} has no target", view.name()),
+            }
+        }
+        for accessor in doc.accessors() {
+            assert_eq!(accessor.offset() % 4, 0);
+            let view = accessor.view().expect("view");
+            let stride = view.stride().unwrap_or(accessor.size());
+            assert!(accessor.offset() + stride * (accessor.count() - 1) + accessor.size() <= view.length());
+        }
+    }
+
+    #[test]
+    fn an_empty_mesh_leaves_out_the_lumen() {
+        let airway = Airway::new(small_tree(), crate::mesh::TriMesh::default()).expect("valid");
+        let bytes = encode(&airway).expect("encode");
+        let (doc, _, _) = reader::import_slice(&bytes).expect("gltf reads it");
+        let root = doc.default_scene().and_then(|s| s.nodes().next()).expect("root");
+        assert_eq!(root.children().map(|c| c.name()).collect::<Vec<_>>(), [Some("centerlines")]);
+    }
+
+    /// Runs the Khronos glTF validator (npm `gltf-validator`) through `tools/gltf-validate.mjs`
+    /// when node and the package are there (`GLTF_VALIDATOR_DIR` = the folder holding its
+    /// `node_modules`). Skips with a reason otherwise, unless `BRONCHOSIM_REQUIRE_VALIDATOR=1`.
+    #[test]
+    fn khronos_validator_reports_no_errors() {
+        let required = std::env::var("BRONCHOSIM_REQUIRE_VALIDATOR").is_ok_and(|v| v == "1");
+        let skip = |reason: &str| {
+            assert!(!required, "BRONCHOSIM_REQUIRE_VALIDATOR=1 but {reason}");
+            eprintln!("skipping the glTF validator test: {reason}");
+        };
+        let Ok(dir) = std::env::var("GLTF_VALIDATOR_DIR") else {
+            return skip("GLTF_VALIDATOR_DIR is not set (npm install gltf-validator there)");
+        };
+        let package = std::path::Path::new(&dir).join("node_modules/gltf-validator");
+        if !package.is_dir() {
+            return skip(&format!("no gltf-validator package under {}", package.display()));
+        }
+        if Command::new("node").arg("--version").output().is_err() {
+            return skip("`node` is not on PATH");
+        }
+        let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tools/gltf-validate.mjs");
+        let out = tempfile::tempdir().expect("temp dir");
+        for (label, airway) in [
+            ("tubes", small_airway()),
+            ("no mesh", Airway::new(small_tree(), crate::mesh::TriMesh::default()).expect("valid")),
+        ] {
+            let file = out.path().join("airway.glb");
+            std::fs::write(&file, encode(&airway).expect("encode")).expect("write");
+            let result = Command::new("node")
+                .arg(&script)
+                .arg(&file)
+                .env("GLTF_VALIDATOR_DIR", &dir)
+                .output()
+                .expect("node runs");
+            let report = String::from_utf8_lossy(&result.stdout);
+            eprintln!("{label}: {report}");
+            assert!(
+                result.status.success(),
+                "{label}: validator found errors:\n{report}\n{}",
+                String::from_utf8_lossy(&result.stderr)
+            );
+            assert!(report.contains(": 0 errors, 0 warnings"), "{label}: {report}");
+        }
+    }
 }

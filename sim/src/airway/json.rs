@@ -193,3 +193,148 @@ pub fn decode(bytes: &[u8], path: &Path) -> Result<AirwayTree, AirwayError> {
     validate::tree(&tree).map_err(|issue| issue.into_file_error(path))?;
     Ok(tree)
 }
+
+#[cfg(test)]
+mod tests {
+    use std::path::PathBuf;
+
+    use rand::Rng;
+
+    use super::*;
+    use crate::airway::fixtures::{random_tree, small_tree};
+    use crate::seed::stream;
+
+    fn path() -> PathBuf {
+        PathBuf::from("/data/p7/airway.json")
+    }
+
+    fn decode_str(text: &str) -> Result<AirwayTree, AirwayError> {
+        decode(text.as_bytes(), &path())
+    }
+
+    #[test]
+    fn any_finite_f32_round_trips_exactly() {
+        // Shortest round-trip text, parsed back through f64 to f32, must give the same bits:
+        // random bit patterns cover subnormals, extremes and every exponent.
+        let mut tree = small_tree();
+        let mut rng = stream(1, "test.airway.json.f32", 0);
+        let mut draw = || loop {
+            let v = f32::from_bits(rng.random());
+            if v.is_finite() {
+                return v;
+            }
+        };
+        for b in &mut tree.branches {
+            for p in &mut b.points_mm {
+                *p = Vec3::new(draw(), draw(), draw());
+            }
+            for r in &mut b.radii_mm {
+                *r = draw().abs().max(f32::MIN_POSITIVE);
+            }
+        }
+        for _ in 0..200 {
+            for b in &mut tree.branches {
+                for p in &mut b.points_mm {
+                    *p = Vec3::new(draw(), draw(), draw());
+                }
+            }
+            let back = decode(&encode(&tree), &path()).expect("round trip");
+            assert_eq!(back, tree);
+        }
+    }
+
+    #[test]
+    fn layout_has_fixed_key_order_and_one_branch_per_line() {
+        let text = String::from_utf8(encode(&small_tree())).expect("utf-8");
+        let first: Vec<&str> = text.lines().take(4).collect();
+        assert_eq!(first[..3], ["{", "  \"schema\": \"bronchosim.airway/1\",", "  \"seed\": 42,"]);
+        assert_eq!(first[3], "  \"params\": {");
+        let line = text
+            .lines()
+            .find(|l| l.contains("\"id\":3"))
+            .expect("branch 3 line");
+        let keys = [
+            "\"id\"", "\"name\"", "\"parent\"", "\"children\"", "\"generation\"",
+            "\"horsfield_order\"", "\"lobe\"", "\"points_mm\"", "\"radii_mm\"",
+        ];
+        let positions: Vec<usize> = keys.iter().map(|k| line.find(k).expect(k)).collect();
+        assert!(positions.windows(2).all(|w| w[0] < w[1]), "{line}");
+        assert!(line.contains("\"name\":\"LUL\",\"parent\":2,\"children\":[]"), "{line}");
+        assert!(line.contains("\"lobe\":\"LUL\",\"points_mm\":[[40.0,5.0,-30.0],[52.0,0.0,-10.0]]"));
+        // The unnamed lobe-less trachea-level fields are null.
+        assert!(text.contains("{\"id\":0,\"name\":\"Trachea\",\"parent\":null,"));
+        let value: serde_json::Value = serde_json::from_str(&text).expect("valid JSON");
+        assert_eq!(value["branches"][4]["name"], serde_json::Value::Null);
+        assert_eq!(value["params"]["min_diameter_mm"], 2.0);
+    }
+
+    #[test]
+    fn wrong_schema_and_missing_schema_are_reported() {
+        let text = String::from_utf8(encode(&small_tree())).expect("utf-8");
+        let other = text.replace(SCHEMA, "bronchosim.airway/9");
+        match decode_str(&other) {
+            Err(AirwayError::Schema { found, .. }) => assert_eq!(found, "bronchosim.airway/9"),
+            other => panic!("expected Schema, got {other:?}"),
+        }
+        let err = decode_str("{\"seed\": 1}").expect_err("no schema");
+        assert!(matches!(&err, AirwayError::InvalidField { field, .. } if field == "schema"));
+        let err = decode_str("{\"schema\": 1}").expect_err("schema not a string");
+        assert!(matches!(&err, AirwayError::InvalidField { field, .. } if field == "schema"));
+        assert!(err.to_string().ends_with("/data/p7/airway.json"), "{err}");
+    }
+
+    #[test]
+    fn type_errors_name_the_json_path() {
+        let text = String::from_utf8(encode(&small_tree())).expect("utf-8");
+        let cases = [
+            ("\"radii_mm\":[4.5,4.2]", "\"radii_mm\":[4.5,\"x\"]", "branches[3].radii_mm[1]"),
+            ("\"lobe\":\"LUL\"", "\"lobe\":\"XYZ\"", "branches[3].lobe"),
+            ("[52.0,0.0,-10.0]", "[52.0,0.0]", "branches[3].points_mm[1]"),
+            ("\"generation\":2,\"horsfield_order\":1,\"lobe\":\"LUL\"",
+             "\"generation\":-2,\"horsfield_order\":1,\"lobe\":\"LUL\"", "branches[3].generation"),
+            ("\"seed\": 42", "\"seed\": \"42\"", "seed"),
+            ("\"id\":3,", "\"id\":3,\"colour\":1,", "branches[3].colour"),
+            ("[52.0,0.0,-10.0]", "[52.0,0.0,1e39]", "branches[3].points_mm[1][2]"),
+        ];
+        for (from, to, field) in cases {
+            assert!(text.contains(from), "fixture text lacks {from}");
+            let bad = text.replacen(from, to, 1);
+            match decode_str(&bad) {
+                Err(AirwayError::Json { field: f, .. }) => assert_eq!(f, field, "{to}"),
+                other => panic!("{to}: expected Json error, got {other:?}"),
+            }
+        }
+        let err = decode_str(&format!("{text} trailing")).expect_err("trailing text");
+        assert!(matches!(err, AirwayError::Json { .. }));
+        let err = decode_str(&text[..text.len() / 2]).expect_err("truncated");
+        assert!(err.to_string().contains("EOF"), "{err}");
+    }
+
+    #[test]
+    fn structural_errors_name_the_field_and_file() {
+        let text = String::from_utf8(encode(&small_tree())).expect("utf-8");
+        let cases = [
+            ("\"id\":3,", "\"id\":5,", "branches[3].id"),
+            ("\"children\":[3,4]", "\"children\":[4,3,3]", "branches[2].children[2]"),
+            ("\"radii_mm\":[4.5,4.2]", "\"radii_mm\":[4.5]", "branches[3].radii_mm"),
+            ("\"radii_mm\":[4.5,4.2]", "\"radii_mm\":[4.5,0.0]", "branches[3].radii_mm[1]"),
+        ];
+        for (from, to, field) in cases {
+            assert!(text.contains(from), "fixture text lacks {from}");
+            let bad = text.replacen(from, to, 1);
+            match decode_str(&bad) {
+                Err(AirwayError::InvalidField { field: f, path: p, .. }) => {
+                    assert_eq!(f, field, "{to}");
+                    assert_eq!(p, path());
+                }
+                other => panic!("{to}: expected InvalidField, got {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn large_trees_round_trip() {
+        let tree = random_tree(8, 3000);
+        assert_eq!(decode(&encode(&tree), &path()).expect("round trip"), tree);
+    }
+}

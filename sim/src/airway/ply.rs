@@ -460,3 +460,119 @@ pub fn decode(bytes: &[u8], path: &Path) -> Result<TriMesh, AirwayError> {
     }
     Ok(mesh)
 }
+
+#[cfg(test)]
+mod tests {
+    use std::path::PathBuf;
+
+    use super::*;
+    use crate::airway::fixtures::{small_tree, tube_mesh};
+
+    fn path() -> PathBuf {
+        PathBuf::from("/data/p7/airway.ply")
+    }
+
+    fn detail(result: Result<TriMesh, AirwayError>) -> String {
+        match result {
+            Err(AirwayError::Ply { detail, path: p }) => {
+                assert_eq!(p, path());
+                detail
+            }
+            Err(AirwayError::InvalidField { field, reason, .. }) => format!("{field}: {reason}"),
+            Ok(_) => panic!("expected an error"),
+            Err(other) => panic!("unexpected error {other}"),
+        }
+    }
+
+    #[test]
+    fn header_and_body_sizes_are_as_declared() {
+        let mesh = tube_mesh(&small_tree());
+        let bytes = encode(&mesh);
+        let head = header(mesh.vertex_count(), mesh.triangle_count());
+        assert!(bytes.starts_with(head.as_bytes()));
+        assert_eq!(
+            bytes.len(),
+            head.len() + 36 * mesh.vertex_count() + 13 * mesh.triangle_count()
+        );
+        assert!(head.contains("format binary_little_endian 1.0\n"));
+        assert!(head.contains("comment frame LPS"));
+        assert!(head.contains("comment units millimetres"));
+        assert!(head.contains(&format!("element vertex {}\n", mesh.vertex_count())));
+        assert!(head.contains("property uint branch\n"));
+        assert!(head.contains("property list uchar uint vertex_indices\nend_header\n"));
+        assert_eq!(decode(&bytes, &path()).expect("decode"), mesh);
+    }
+
+    /// A PLY written by another tool: properties reordered, doubles and ints, an extra vertex
+    /// property, an extra element, CRLF line ends, a `vertex_index` face list with int counts.
+    #[test]
+    fn reads_other_layouts_and_types() {
+        let mut b = b"ply\r\nformat binary_little_endian 1.0\r\ncomment from elsewhere\r\n\
+            element vertex 3\r\nproperty double z\r\nproperty float x\r\nproperty float y\r\n\
+            property uchar red\r\nproperty float nz\r\nproperty float ny\r\nproperty float nx\r\n\
+            property int branch\r\nproperty float around_rad\r\nproperty double along_mm\r\n\
+            element face 1\r\nproperty list int uint vertex_index\r\n\
+            element edge 1\r\nproperty int vertex1\r\nproperty int vertex2\r\nend_header\r\n"
+            .to_vec();
+        for i in 0..3_u8 {
+            let f = f32::from(i);
+            b.extend_from_slice(&(f64::from(f) + 0.5).to_le_bytes()); // z
+            b.extend_from_slice(&f.to_le_bytes()); // x
+            b.extend_from_slice(&(-f).to_le_bytes()); // y
+            b.push(200); // red
+            b.extend_from_slice(&1.0_f32.to_le_bytes()); // nz
+            b.extend_from_slice(&0.0_f32.to_le_bytes()); // ny
+            b.extend_from_slice(&0.0_f32.to_le_bytes()); // nx
+            b.extend_from_slice(&i32::from(i).to_le_bytes()); // branch
+            b.extend_from_slice(&0.25_f32.to_le_bytes()); // around
+            b.extend_from_slice(&(f64::from(f) * 2.0).to_le_bytes()); // along
+        }
+        b.extend_from_slice(&3_i32.to_le_bytes());
+        for v in [0_u32, 1, 2] {
+            b.extend_from_slice(&v.to_le_bytes());
+        }
+        b.extend_from_slice(&0_i32.to_le_bytes());
+        b.extend_from_slice(&1_i32.to_le_bytes());
+        let mesh = decode(&b, &path()).expect("decode");
+        assert_eq!(mesh.positions_mm[2], Vec3::new(2.0, -2.0, 2.5));
+        assert_eq!(mesh.normals[1], Vec3::Z);
+        assert_eq!(mesh.branch_ids, [0, 1, 2]);
+        assert_eq!(mesh.surface_coords[2], [4.0, 0.25]);
+        assert_eq!(mesh.triangles, [[0, 1, 2]]);
+    }
+
+    #[test]
+    fn bad_headers_and_bodies_are_named() {
+        let mesh = tube_mesh(&small_tree());
+        let good = encode(&mesh);
+        let text_header = |from: &str, to: &str| {
+            let mut s = String::from_utf8_lossy(&good[..good.len() - 1]).into_owned();
+            assert!(s.contains(from), "{from}");
+            s = s.replacen(from, to, 1);
+            s.into_bytes()
+        };
+        let cases: Vec<(Vec<u8>, &str)> = vec![
+            (b"solid ascii stl".to_vec(), "end_header"),
+            (b"plx\nformat binary_little_endian 1.0\nend_header\n".to_vec(), "first line"),
+            (text_header("binary_little_endian", "ascii"), "format `ascii 1.0`"),
+            (text_header("binary_little_endian", "binary_big_endian"), "format"),
+            (text_header("property float nz", "property float nq"), "`nz`"),
+            (text_header("property uint branch", "property quad branch"), "unknown type `quad`"),
+            (text_header("element face", "element facet"), "no `element face`"),
+            (text_header("element vertex ", "element vertex 9"), "truncated or the header"),
+            (text_header("element vertex ", "element vertex x"), "is not a number"),
+            (good[..good.len() - 5].to_vec(), "ends early, in face"),
+            ([good.as_slice(), &[0, 0]].concat(), "bytes follow the last element"),
+        ];
+        for (bytes, expected) in cases {
+            let d = detail(decode(&bytes, &path()));
+            assert!(d.contains(expected), "expected `{expected}` in `{d}`");
+        }
+        // A quad face.
+        let mut quad = good.clone();
+        let first_face = good.len() - 13 * mesh.triangle_count();
+        quad[first_face] = 4;
+        let d = detail(decode(&quad, &path()));
+        assert!(d.contains("face[0].vertex_indices") && d.contains("4 vertices"), "{d}");
+    }
+}
