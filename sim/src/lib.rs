@@ -14,6 +14,7 @@
 pub mod airway;
 pub mod anatomy;
 pub mod camera;
+pub mod labels;
 pub mod mesh;
 pub mod pose;
 pub mod raycast;
