@@ -48,6 +48,23 @@ pub struct TreeParams {
     pub max_generation: u32,
     /// Amplitude of the gentle centerline curvature, as a fraction of branch length. 0–0.1.
     pub curvature: f32,
+    /// Number of host points sampled in the lungs to steer distal growth (Tawhai's volume
+    /// filling: each point stands for an equal share of lung volume). Allowed 2000–200000.
+    pub host_points: u32,
+    /// Height of each lung's apex above the main carina, mm (before `scale`). Allowed 20–90.
+    pub lung_apex_mm: f32,
+    /// Mean depth of the lung bases below the main carina, mm (before `scale`); the base lies
+    /// 25 mm deeper posteriorly and 25 mm shallower anteriorly, and the right base sits 10 mm
+    /// higher than the left (the liver). Allowed 110–240.
+    pub lung_base_mm: f32,
+    /// Left–right width of each lung's half-ellipsoid before the mediastinum is cut away, mm
+    /// (before `scale`). Allowed 70–170.
+    pub lung_width_mm: f32,
+    /// Antero-posterior depth of each lung, mm (before `scale`). Allowed 100–230.
+    pub lung_depth_mm: f32,
+    /// Half-width of the mediastinum excluded from both lungs, mm either side of the midline
+    /// (before `scale`). Allowed 15–60.
+    pub mediastinum_half_width_mm: f32,
 }
 
 impl Default for TreeParams {
@@ -64,11 +81,11 @@ impl TreeParams {
             variation: 0.08,
             heading_variation_deg: 6.0,
             trachea_length_mm: 115.0,
-            trachea_diameter_mm: 18.0,
+            trachea_diameter_mm: 17.5,
             rmb_angle_deg: 25.0,
             lmb_angle_deg: 45.0,
             trifurcation_probability: 0.3,
-            diameter_exponent: 2.8,
+            diameter_exponent: 3.2,
             length_to_diameter: 3.0,
             plane_rotation_deg: 90.0,
             max_branch_angle_deg: 60.0,
@@ -76,6 +93,12 @@ impl TreeParams {
             min_volume_mm3: 30.0,
             max_generation: 20,
             curvature: 0.03,
+            host_points: 24_000,
+            lung_apex_mm: 50.0,
+            lung_base_mm: 170.0,
+            lung_width_mm: 115.0,
+            lung_depth_mm: 165.0,
+            mediastinum_half_width_mm: 35.0,
         }
     }
 
@@ -131,7 +154,13 @@ impl TreeParams {
                 allowed: format!("above 0 and below the tracheal diameter ({trachea_d} mm)"),
             });
         }
-        range("min_volume_mm3", self.min_volume_mm3, 0.0, f32::MAX)?;
+        if !(self.min_volume_mm3.is_finite() && self.min_volume_mm3 >= 0.0) {
+            return Err(AnatomyError::InvalidParam {
+                field: "min_volume_mm3",
+                value: self.min_volume_mm3.to_string(),
+                allowed: "0 or more (finite)".to_owned(),
+            });
+        }
         if !(8..=30).contains(&self.max_generation) {
             return Err(AnatomyError::InvalidParam {
                 field: "max_generation",
@@ -140,6 +169,18 @@ impl TreeParams {
             });
         }
         range("curvature", self.curvature, 0.0, 0.1)?;
+        if !(2_000..=200_000).contains(&self.host_points) {
+            return Err(AnatomyError::InvalidParam {
+                field: "host_points",
+                value: self.host_points.to_string(),
+                allowed: "2000 to 200000".to_owned(),
+            });
+        }
+        range("lung_apex_mm", self.lung_apex_mm, 20.0, 90.0)?;
+        range("lung_base_mm", self.lung_base_mm, 110.0, 240.0)?;
+        range("lung_width_mm", self.lung_width_mm, 70.0, 170.0)?;
+        range("lung_depth_mm", self.lung_depth_mm, 100.0, 230.0)?;
+        range("mediastinum_half_width_mm", self.mediastinum_half_width_mm, 15.0, 60.0)?;
         Ok(())
     }
 }
