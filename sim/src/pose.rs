@@ -91,7 +91,9 @@ impl Pose {
 #[derive(Debug, thiserror::Error)]
 pub enum PoseError {
     /// The text is not seven numbers `tx ty tz qx qy qz qw`.
-    #[error("pose must be seven numbers \"tx ty tz qx qy qz qw\" (mm, unit quaternion), got {got:?}")]
+    #[error(
+        "pose must be seven numbers \"tx ty tz qx qy qz qw\" (mm, unit quaternion), got {got:?}"
+    )]
     Malformed {
         /// What was given.
         got: String,

@@ -49,7 +49,11 @@ pub fn point_count(length_mm: f32, diameter_mm: f32) -> usize {
 pub fn arc(start: Vec3, heading: Vec3, bend: Bend, length_mm: f32, count: usize) -> Vec<Vec3> {
     let count = count.max(2);
     let side = (bend.toward - heading * bend.toward.dot(heading)).normalize_or_zero();
-    let turn = if side == Vec3::ZERO { 0.0 } else { bend.turn_rad };
+    let turn = if side == Vec3::ZERO {
+        0.0
+    } else {
+        bend.turn_rad
+    };
     let mut points: Vec<Vec3> = (0..count)
         .map(|i| {
             let s = length_mm * i as f32 / (count - 1) as f32;
@@ -100,7 +104,10 @@ mod tests {
         let pts = arc(start, heading, bend, 20.0, 8);
         assert_eq!(pts[0], start);
         let first = (pts[1] - pts[0]).normalize();
-        assert!(first.angle_between(heading) < 1e-4, "first segment off heading");
+        assert!(
+            first.angle_between(heading) < 1e-4,
+            "first segment off heading"
+        );
         let length: f32 = pts.windows(2).map(|w| w[0].distance(w[1])).sum();
         assert!((length - 20.0).abs() < 0.1, "polyline length {length}");
         // The arc bends: the last segment has turned by about 8 × amplitude × (1 − 1/7).
@@ -111,7 +118,13 @@ mod tests {
 
     #[test]
     fn straight_when_unbent_and_radii_average_to_nominal() {
-        let pts = arc(Vec3::ZERO, Vec3::Z, Bend::from_amplitude(Vec3::X, 0.0), 10.0, 5);
+        let pts = arc(
+            Vec3::ZERO,
+            Vec3::Z,
+            Bend::from_amplitude(Vec3::X, 0.0),
+            10.0,
+            5,
+        );
         assert!(pts[4].distance(Vec3::new(0.0, 0.0, 10.0)) < 1e-5);
         let radii = tapered_radii(2.0, 7);
         let mean = radii.iter().sum::<f32>() / 7.0;

@@ -155,10 +155,20 @@ mod tests {
         );
         assert!((d - 2.0).abs() < 1e-6);
         // Parallel, offset along the axis: end to end.
-        let d = segment_distance(Vec3::ZERO, Vec3::X, Vec3::new(3.0, 0.0, 0.0), Vec3::new(4.0, 0.0, 0.0));
+        let d = segment_distance(
+            Vec3::ZERO,
+            Vec3::X,
+            Vec3::new(3.0, 0.0, 0.0),
+            Vec3::new(4.0, 0.0, 0.0),
+        );
         assert!((d - 2.0).abs() < 1e-6);
         // A point against a segment.
-        let d = segment_distance(Vec3::new(0.5, 1.0, 0.0), Vec3::new(0.5, 1.0, 0.0), Vec3::ZERO, Vec3::X);
+        let d = segment_distance(
+            Vec3::new(0.5, 1.0, 0.0),
+            Vec3::new(0.5, 1.0, 0.0),
+            Vec3::ZERO,
+            Vec3::X,
+        );
         assert!((d - 1.0).abs() < 1e-6);
     }
 

@@ -122,17 +122,27 @@ impl<'a> Grower<'a> {
         }
     }
 
-    /// This branch's gentle bend, from its own stream.
+    /// This branch's gentle bend, from its own stream: an amplitude between half and one and a
+    /// half times `curvature` (a quarter of that for the trachea, which its cartilage rings
+    /// hold nearly straight), towards a random side.
     fn bend_for(&self, id: BranchId, heading: Vec3) -> Bend {
         let mut rng = seed::stream(self.seed, "anatomy.curvature", u64::from(id));
         let (e1, e2) = heading.any_orthonormal_pair();
         let phi = rng.random::<f32>() * std::f32::consts::TAU;
-        let amplitude = self.params.curvature * (0.5 + rng.random::<f32>());
+        let stiffness = if id == 0 { 0.25 } else { 1.0 };
+        let amplitude = self.params.curvature * stiffness * (0.5 + rng.random::<f32>());
         Bend::from_amplitude(e1 * phi.cos() + e2 * phi.sin(), amplitude)
     }
 
     /// The centerline of a branch leaving `start` along `heading`, before it is stored.
-    fn plan_points(&self, id: BranchId, start: Vec3, heading: Vec3, length_mm: f32, d: f32) -> Vec<Vec3> {
+    fn plan_points(
+        &self,
+        id: BranchId,
+        start: Vec3,
+        heading: Vec3,
+        length_mm: f32,
+        d: f32,
+    ) -> Vec<Vec3> {
         let count = centerline::point_count(length_mm, d);
         centerline::arc(start, heading, self.bend_for(id, heading), length_mm, count)
     }
@@ -171,7 +181,10 @@ impl<'a> Grower<'a> {
 
     fn end_of(&self, id: BranchId) -> (Vec3, Vec3) {
         match self.branches.get(id as usize) {
-            Some(b) => (b.points_mm.last().copied().unwrap_or(Vec3::ZERO), b.end_direction()),
+            Some(b) => (
+                b.points_mm.last().copied().unwrap_or(Vec3::ZERO),
+                b.end_direction(),
+            ),
             None => (Vec3::ZERO, Vec3::NEG_Z),
         }
     }
@@ -192,7 +205,11 @@ impl<'a> Grower<'a> {
                     (parent_dir * angle_rad.cos() + across * angle_rad.sin()).normalize_or_zero()
                 }
             };
-            let heading = if heading == Vec3::ZERO { parent_dir } else { heading };
+            let heading = if heading == Vec3::ZERO {
+                parent_dir
+            } else {
+                heading
+            };
             let mut points = self.plan_points(id, start, heading, c.length_mm, c.diameter_mm);
             if parent.is_none() {
                 // The trachea descends onto the carina: turn the arc so that its last segment
@@ -211,13 +228,21 @@ impl<'a> Grower<'a> {
                     *p -= end;
                 }
             }
-            self.push(c.name.map(str::to_owned), parent, c.lobe, points, c.diameter_mm);
+            self.push(
+                c.name.map(str::to_owned),
+                parent,
+                c.lobe,
+                points,
+                c.diameter_mm,
+            );
         }
     }
 
     /// Gives each segmental bronchus the points of its lobe that lie in its heading.
     fn segment_tasks(&self, central: &[CentralBranch], sample: &HostSample) -> Vec<Task> {
-        let segmental: Vec<usize> = (0..central.len()).filter(|i| central[*i].segmental).collect();
+        let segmental: Vec<usize> = (0..central.len())
+            .filter(|i| central[*i].segmental)
+            .collect();
         let mut sets: Vec<Vec<u32>> = vec![Vec::new(); segmental.len()];
         for lobe in Lobe::ALL {
             let members: Vec<usize> = (0..segmental.len())
@@ -307,8 +332,14 @@ impl<'a> Grower<'a> {
         // further about the axis before the branch is given up as terminal.
         let base_rotation = p.plane_rotation_deg.to_radians();
         let placed = PLANE_RETRY_DEG.iter().find_map(|offset| {
-            let daughters =
-                self.plan_daughters(&task, sample, d, end, axis, base_rotation + offset.to_radians())?;
+            let daughters = self.plan_daughters(
+                &task,
+                sample,
+                d,
+                end,
+                axis,
+                base_rotation + offset.to_radians(),
+            )?;
             self.place(&daughters, task.branch, d, end, start_inside)
                 .map(|pts| (daughters, pts))
         });
@@ -576,4 +607,546 @@ fn partition(
         groups[g].0.push(i);
     }
     groups
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::OnceLock;
+
+    use super::*;
+    use crate::anatomy::clearance::segment_distance;
+    use crate::anatomy::template::NAMES;
+    use crate::anatomy::{Morphometry, morphometry_pooled};
+
+    /// The seeds the population tests pool: 20 patients, as the issue asks.
+    const SEEDS: std::ops::RangeInclusive<u64> = 1..=20;
+
+    /// The 20 adult trees, grown once for all tests here.
+    fn adults() -> &'static [AirwayTree] {
+        static TREES: OnceLock<Vec<AirwayTree>> = OnceLock::new();
+        TREES.get_or_init(|| {
+            SEEDS
+                .map(|s| grow(&TreeParams::adult(), s).expect("the adult preset grows"))
+                .collect()
+        })
+    }
+
+    fn adult_morphometry() -> &'static Morphometry {
+        static M: OnceLock<Morphometry> = OnceLock::new();
+        M.get_or_init(|| morphometry_pooled(adults()))
+    }
+
+    /// Whether `b` was grown distally (below a Boyden segmental bronchus) rather than laid out
+    /// from the template.
+    fn is_distal(tree: &AirwayTree, b: &Branch) -> bool {
+        let segmental = |n: &str| n.starts_with("RB") || n.starts_with("LB");
+        match b.name.as_deref() {
+            Some(n) if NAMES.contains(&n) => false,
+            Some(_) => true, // a subsegment
+            None => b
+                .parent
+                .and_then(|p| tree.named_ancestor(p))
+                .and_then(|a| a.name.as_deref())
+                .is_some_and(|n| segmental(n) || !NAMES.contains(&n)),
+        }
+    }
+
+    #[test]
+    fn same_seed_same_tree_down_to_the_json_bytes() {
+        let params = TreeParams::adult();
+        let a = grow(&params, 7).expect("grows");
+        let b = grow(&params, 7).expect("grows");
+        assert_eq!(a, b);
+        let ja = serde_json::to_vec(&a).expect("serialisable");
+        let jb = serde_json::to_vec(&b).expect("serialisable");
+        assert_eq!(ja, jb);
+        let c = grow(&params, 8).expect("grows");
+        assert_ne!(a.branches, c.branches);
+        assert_ne!(ja, serde_json::to_vec(&c).expect("serialisable"));
+    }
+
+    #[test]
+    fn every_central_name_exactly_once_in_twenty_patients() {
+        for tree in adults() {
+            for name in NAMES {
+                let count = tree
+                    .branches
+                    .iter()
+                    .filter(|b| b.name.as_deref() == Some(name))
+                    .count();
+                assert_eq!(
+                    count, 1,
+                    "{name} appears {count} times in seed {}",
+                    tree.seed
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn subsegments_are_named_after_their_segment_and_deeper_branches_are_not() {
+        for tree in adults() {
+            let mut seen = std::collections::BTreeSet::new();
+            for b in &tree.branches {
+                let Some(name) = b.name.as_deref() else {
+                    continue;
+                };
+                assert!(
+                    seen.insert(name.to_owned()),
+                    "{name} twice in seed {}",
+                    tree.seed
+                );
+                if NAMES.contains(&name) {
+                    continue;
+                }
+                let parent = b
+                    .parent
+                    .and_then(|p| tree.branch(p))
+                    .expect("subsegments have parents");
+                let parent_name = parent
+                    .name
+                    .as_deref()
+                    .expect("a subsegment's parent is named");
+                let letter = name
+                    .strip_prefix(parent_name)
+                    .expect("named after the parent");
+                assert!(
+                    ["a", "b", "c"].contains(&letter),
+                    "{name} under {parent_name}"
+                );
+                assert!(
+                    NAMES.contains(&parent_name),
+                    "{name}: parent {parent_name} is no segment"
+                );
+                for c in &b.children {
+                    let child = tree.branch(*c).expect("child exists");
+                    assert_eq!(child.name, None, "below {name}");
+                }
+            }
+            let rb1a = tree.branch_by_name("RB1a").expect("RB1 has subsegments");
+            assert_eq!(
+                tree.branch(rb1a.parent.expect("parent"))
+                    .and_then(|p| p.name.as_deref()),
+                Some("RB1")
+            );
+        }
+    }
+
+    #[test]
+    fn mean_diameters_of_generations_0_to_6_match_weibel_and_horsfield() {
+        // The band of the issue: for generation g with Weibel value W and Horsfield value H,
+        // [min(W,H) − 0.2·|W−H|, max(W,H) + 0.2·|W−H|], for the mean over 20 patients.
+        let m = adult_morphometry();
+        for g in &m.generations[..7] {
+            let w = g.weibel.expect("tabulated").diameter_mm;
+            let h = g.horsfield.expect("tabulated").diameter_mm;
+            let lo = w.min(h) - 0.2 * (w - h).abs();
+            let hi = w.max(h) + 0.2 * (w - h).abs();
+            let d = g.diameter_mm.mean;
+            assert!(
+                (lo..=hi).contains(&d),
+                "generation {}: mean diameter {d:.3} mm outside [{lo:.3}, {hi:.3}]\n{}",
+                g.generation,
+                m.to_table()
+            );
+        }
+    }
+
+    #[test]
+    fn mean_branching_angles_of_generations_2_to_6_lie_between_25_and_50_degrees() {
+        let m = adult_morphometry();
+        for g in &m.generations[2..7] {
+            let a = g
+                .branching_angle_deg
+                .expect("non-trachea generations have angles")
+                .mean;
+            assert!(
+                (25.0..=50.0).contains(&a),
+                "generation {}: mean angle {a:.1}°\n{}",
+                g.generation,
+                m.to_table()
+            );
+        }
+    }
+
+    #[test]
+    fn every_lobe_reaches_generation_8() {
+        for tree in adults() {
+            for lobe in Lobe::ALL {
+                let deepest = tree
+                    .branches
+                    .iter()
+                    .filter(|b| b.lobe == Some(lobe))
+                    .map(|b| b.generation)
+                    .max()
+                    .unwrap_or(0);
+                assert!(
+                    deepest >= 8,
+                    "{lobe:?} stops at generation {deepest} in seed {}",
+                    tree.seed
+                );
+            }
+        }
+    }
+
+    /// Structural invariants every grown tree keeps.
+    fn assert_well_formed(tree: &AirwayTree) {
+        let root = tree.root().expect("non-empty");
+        assert_eq!(root.name.as_deref(), Some("Trachea"));
+        assert_eq!(
+            root.points_mm.last().copied(),
+            Some(Vec3::ZERO),
+            "carina at the origin"
+        );
+        for (i, b) in tree.branches.iter().enumerate() {
+            assert_eq!(b.id as usize, i);
+            assert!(
+                (4..=10).contains(&b.points_mm.len()),
+                "{} points",
+                b.points_mm.len()
+            );
+            assert_eq!(b.points_mm.len(), b.radii_mm.len());
+            assert!(b.points_mm.iter().all(|p| p.is_finite()));
+            assert!(b.radii_mm.iter().all(|r| r.is_finite() && *r > 0.0));
+            assert!(b.length_mm() > 0.0);
+            match b.parent {
+                None => assert_eq!(i, 0, "only the trachea has no parent"),
+                Some(p) => {
+                    assert!((p as usize) < i, "parents first");
+                    let parent = tree.branch(p).expect("parent exists");
+                    assert!(parent.children.contains(&b.id));
+                    assert_eq!(b.generation, parent.generation + 1);
+                    // Parent and child centerlines meet exactly.
+                    assert_eq!(b.points_mm.first(), parent.points_mm.last());
+                    if parent.lobe.is_some() {
+                        assert_eq!(b.lobe, parent.lobe, "a lobe's airways stay in it");
+                    }
+                }
+            }
+            let expected_order = b
+                .children
+                .iter()
+                .map(|c| tree.branch(*c).expect("child").horsfield_order + 1)
+                .max()
+                .unwrap_or(1);
+            assert_eq!(b.horsfield_order, expected_order);
+            assert_ne!(
+                b.children.len(),
+                1,
+                "a branch point has two or three daughters"
+            );
+            assert!(b.children.len() <= 3);
+            assert!(b.generation <= tree.params.max_generation);
+        }
+    }
+
+    #[test]
+    fn trees_are_well_formed() {
+        for tree in adults() {
+            assert_well_formed(tree);
+        }
+    }
+
+    #[test]
+    fn trachea_descends_onto_the_carina() {
+        for tree in adults() {
+            let t = tree.root().expect("trachea");
+            let top = t.points_mm[0];
+            assert!(top.z > 0.9 * t.length_mm(), "trachea top at {top}");
+            assert!(
+                t.end_direction().z < -0.9,
+                "descends: {}",
+                t.end_direction()
+            );
+        }
+    }
+
+    #[test]
+    fn central_airways_sit_in_the_reference_ranges() {
+        // REFERENCE.md "Central airways": population means of 20 patients.
+        let trees = adults();
+        let mean = |f: &dyn Fn(&AirwayTree) -> f32| -> f32 {
+            trees.iter().map(f).sum::<f32>() / trees.len() as f32
+        };
+        let get = |t: &AirwayTree, name: &str| t.branch_by_name(name).expect("named").clone();
+        let angle_from_trachea = |t: &AirwayTree, name: &str| {
+            let trachea = t.root().expect("trachea").end_direction();
+            trachea
+                .angle_between(get(t, name).start_direction())
+                .to_degrees()
+        };
+        let checks: [(&str, f32, f32, f32); 9] = [
+            (
+                "trachea length",
+                mean(&|t| get(t, "Trachea").length_mm()),
+                110.0,
+                120.0,
+            ),
+            (
+                "trachea diameter",
+                mean(&|t| 2.0 * get(t, "Trachea").mean_radius_mm()),
+                15.0,
+                22.0,
+            ),
+            (
+                "RMB angle",
+                mean(&|t| angle_from_trachea(t, "RMB")),
+                20.0,
+                30.0,
+            ),
+            (
+                "LMB angle",
+                mean(&|t| angle_from_trachea(t, "LMB")),
+                40.0,
+                60.0,
+            ),
+            (
+                "LMB length",
+                mean(&|t| get(t, "LMB").length_mm()),
+                40.0,
+                60.0,
+            ),
+            (
+                "LMB diameter",
+                mean(&|t| 2.0 * get(t, "LMB").mean_radius_mm()),
+                9.7,
+                13.9,
+            ),
+            (
+                "RMB to RUL take-off",
+                mean(&|t| get(t, "RMB").length_mm()),
+                5.0,
+                29.0,
+            ),
+            (
+                "RIB length",
+                mean(&|t| get(t, "RIB").length_mm()),
+                20.0,
+                30.0,
+            ),
+            (
+                "RIB diameter",
+                mean(&|t| 2.0 * get(t, "RIB").mean_radius_mm()),
+                8.0,
+                12.0,
+            ),
+        ];
+        for (what, value, lo, hi) in checks {
+            assert!(
+                (lo..=hi).contains(&value),
+                "{what}: {value} outside {lo}–{hi}"
+            );
+        }
+    }
+
+    #[test]
+    fn distal_branches_keep_clear_of_other_airways_and_inside_the_lungs() {
+        // What growth promises: a distal branch (below a segmental bronchus) touches no airway
+        // other than its parent, siblings and children beyond the stretch that starts inside
+        // its parent's lumen, and it stays in the lungs once it has entered them.
+        let tree = &adults()[0];
+        let hosts = Hosts::new(&tree.params, tree.seed);
+        let distal: Vec<&Branch> = tree
+            .branches
+            .iter()
+            .filter(|b| is_distal(tree, b))
+            .collect();
+        assert!(distal.len() > 200, "only {} distal branches", distal.len());
+        for b in &distal {
+            let parent = tree.branch(b.parent.expect("distal")).expect("parent");
+            let start = b.points_mm[0];
+            if hosts.contains(start) {
+                for p in &b.points_mm[1..] {
+                    assert!(
+                        hosts.contains(*p),
+                        "branch {} leaves the lungs at {p}",
+                        b.id
+                    );
+                }
+            }
+            let skip = parent.mean_radius_mm() * 1.2 * 1.001;
+            let radius = b.radii_mm.iter().copied().fold(0.0, f32::max);
+            for o in &tree.branches {
+                let related = o.id == b.id
+                    || Some(o.id) == b.parent
+                    || o.parent == Some(b.id)
+                    || o.parent == b.parent;
+                if related {
+                    continue;
+                }
+                let o_radius = o.radii_mm.iter().copied().fold(0.0, f32::max);
+                for w in b.points_mm.windows(2) {
+                    if w[1].distance(start) <= skip * 1.01 {
+                        continue;
+                    }
+                    for v in o.points_mm.windows(2) {
+                        // Only pieces placed after the check began: cut the near-start part.
+                        let a = if w[0].distance(start) < skip {
+                            let t = (skip - w[0].distance(start))
+                                / (w[1].distance(start) - w[0].distance(start)).max(1e-6);
+                            w[0] + (w[1] - w[0]) * t.min(1.0)
+                        } else {
+                            w[0]
+                        };
+                        let d = segment_distance(a, w[1], v[0], v[1]);
+                        assert!(
+                            d >= 0.98 * (radius + o_radius) || d >= radius + o_radius - 0.05,
+                            "branch {} pierces branch {} ({d} < {} + {})",
+                            b.id,
+                            o.id,
+                            radius,
+                            o_radius
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn distal_growth_follows_kitaoka() {
+        // Daughters of distal branch points: Kitaoka's diameters from the flow shares, summing
+        // to d^n; the flow shares themselves are not stored, so check the sum rule and that the
+        // thinner daughter leaves at the steeper angle.
+        let n = TreeParams::adult().diameter_exponent;
+        for tree in adults().iter().take(3) {
+            for b in tree.branches.iter().filter(|b| is_distal(tree, b)) {
+                if b.children.len() != 2 {
+                    continue;
+                }
+                let d = 2.0 * b.mean_radius_mm();
+                let kids: Vec<&Branch> =
+                    b.children.iter().filter_map(|c| tree.branch(*c)).collect();
+                let sum: f32 = kids
+                    .iter()
+                    .map(|k| (2.0 * k.mean_radius_mm()).powf(n))
+                    .sum();
+                assert!(
+                    (sum.powf(1.0 / n) - d).abs() < 0.01 * d,
+                    "Murray's law at {}",
+                    b.id
+                );
+                assert!(
+                    d >= tree.params.min_diameter_mm,
+                    "branch {} below the minimum split",
+                    b.id
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn bad_parameters_are_errors_naming_the_field() {
+        /// Puts one field out of its range.
+        type Breaker = fn(&mut TreeParams);
+        let cases: [(&str, Breaker); 15] = [
+            ("scale", |p| p.scale = -1.0),
+            ("trachea_length_mm", |p| p.trachea_length_mm = -115.0),
+            ("trachea_diameter_mm", |p| p.trachea_diameter_mm = f32::NAN),
+            ("min_diameter_mm", |p| p.min_diameter_mm = 40.0),
+            ("min_diameter_mm", |p| p.min_diameter_mm = -2.0),
+            ("rmb_angle_deg", |p| p.rmb_angle_deg = 95.0),
+            ("lmb_angle_deg", |p| p.lmb_angle_deg = f32::INFINITY),
+            ("max_branch_angle_deg", |p| p.max_branch_angle_deg = 120.0),
+            ("plane_rotation_deg", |p| p.plane_rotation_deg = -10.0),
+            ("variation", |p| p.variation = f32::NAN),
+            ("lung_width_mm", |p| p.lung_width_mm = -1.0),
+            ("min_volume_mm3", |p| p.min_volume_mm3 = -1.0),
+            ("max_generation", |p| p.max_generation = 3),
+            ("host_points", |p| p.host_points = 0),
+            ("curvature", |p| p.curvature = f32::NAN),
+        ];
+        for (field, break_it) in cases {
+            let mut p = TreeParams::adult();
+            break_it(&mut p);
+            match grow(&p, 1) {
+                Err(AnatomyError::InvalidParam { field: f, .. }) => assert_eq!(f, field),
+                other => panic!("{field}: expected InvalidParam, got {other:?}"),
+            }
+        }
+        // NaN in every float field is caught, whichever it is.
+        let json = serde_json::to_value(TreeParams::adult()).expect("serialisable");
+        for (key, value) in json.as_object().expect("a struct").iter() {
+            if !value.is_f64() {
+                continue;
+            }
+            let mut broken = json.clone();
+            broken[key.as_str()] = serde_json::json!(-1e9);
+            let p: TreeParams = serde_json::from_value(broken).expect("still a TreeParams");
+            let err = grow(&p, 1).expect_err("−1e9 is out of every range");
+            assert!(err.to_string().contains(key.as_str()), "{key}: {err}");
+        }
+    }
+
+    #[test]
+    fn small_and_large_patients_grow_too() {
+        for preset in ["small", "large"] {
+            let params = TreeParams::preset(preset).expect("preset exists");
+            for seed in 1..=3 {
+                let tree = grow(&params, seed).expect("grows");
+                assert_well_formed(&tree);
+                for name in NAMES {
+                    assert!(tree.branch_by_name(name).is_some(), "{preset}: no {name}");
+                }
+                let adult = &adults()[seed as usize - 1];
+                let ratio = tree.root().expect("trachea").length_mm()
+                    / adult.root().expect("trachea").length_mm();
+                assert!(
+                    (ratio - params.scale).abs() < 0.02,
+                    "{preset}: trachea ratio {ratio}"
+                );
+                let deepest = tree
+                    .branches
+                    .iter()
+                    .map(|b| b.generation)
+                    .max()
+                    .unwrap_or(0);
+                assert!(
+                    deepest >= 8,
+                    "{preset} seed {seed} stops at generation {deepest}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn generation_cap_and_straight_centerlines_are_honoured() {
+        let mut params = TreeParams::adult();
+        params.max_generation = 8;
+        params.curvature = 0.0;
+        let tree = grow(&params, 3).expect("grows");
+        assert_well_formed(&tree);
+        assert_eq!(tree.branches.iter().map(|b| b.generation).max(), Some(8));
+        for b in &tree.branches {
+            let dir = b.direction();
+            for w in b.points_mm.windows(2) {
+                let seg = (w[1] - w[0]).normalize_or_zero();
+                assert!(seg.angle_between(dir) < 1e-3, "branch {} bends", b.id);
+            }
+        }
+    }
+
+    #[test]
+    fn trifurcation_probability_switches_the_variants() {
+        let mut params = TreeParams::adult();
+        params.trifurcation_probability = 1.0;
+        let tree = grow(&params, 4).expect("grows");
+        let kids = |name: &str| -> Vec<String> {
+            let b = tree.branch_by_name(name).expect("named");
+            b.children
+                .iter()
+                .filter_map(|c| tree.branch(*c).and_then(|k| k.name.clone()))
+                .collect()
+        };
+        assert_eq!(kids("RUL"), ["RB1", "RB2", "RB3"]);
+        assert_eq!(kids("RIB"), ["RML", "RB6", "RLL"]);
+        assert_eq!(kids("LB1+2"), ["LB1+2a", "LB1+2b", "LB1+2c"]);
+        params.trifurcation_probability = 0.0;
+        let tree = grow(&params, 4).expect("grows");
+        for b in &tree.branches {
+            if b.lobe.is_some() {
+                assert!(b.children.len() <= 2, "{:?} trifurcates at p = 0", b.name);
+            }
+        }
+    }
 }

@@ -185,8 +185,16 @@ impl Hosts {
                 slope: (z_post - lung.base_anterior_z_mm) / (y_post - y_ant),
             }
         };
-        let right_oblique = oblique(&right, RIGHT_OBLIQUE_POSTERIOR_Z_MM * s + shift(), RIGHT_OBLIQUE_ANTERIOR_REACH);
-        let left_oblique = oblique(&left, LEFT_OBLIQUE_POSTERIOR_Z_MM * s + shift(), LEFT_OBLIQUE_ANTERIOR_REACH);
+        let right_oblique = oblique(
+            &right,
+            RIGHT_OBLIQUE_POSTERIOR_Z_MM * s + shift(),
+            RIGHT_OBLIQUE_ANTERIOR_REACH,
+        );
+        let left_oblique = oblique(
+            &left,
+            LEFT_OBLIQUE_POSTERIOR_Z_MM * s + shift(),
+            LEFT_OBLIQUE_ANTERIOR_REACH,
+        );
         let right_horizontal_z_mm = HORIZONTAL_FISSURE_Z_MM * s + shift();
         let heart_center_mm = Vec3::new(
             HEART_CENTER_MM[0] * s + shift(),
@@ -258,7 +266,10 @@ impl Hosts {
                 l.apex_z_mm,
             )
         };
-        (lo(&self.right).min(lo(&self.left)), hi(&self.right).max(hi(&self.left)))
+        (
+            lo(&self.right).min(lo(&self.left)),
+            hi(&self.right).max(hi(&self.left)),
+        )
     }
 
     /// `count` points uniformly distributed in the lungs, drawn from the seed's host stream.
@@ -301,9 +312,8 @@ mod tests {
         let hosts = Hosts::new(&params, 3);
         let sample = hosts.sample(20_000, 3);
         assert_eq!(sample.points_mm.len(), 20_000);
-        let share = |lobe: Lobe| {
-            sample.lobes.iter().filter(|l| **l == lobe).count() as f32 / 20_000.0
-        };
+        let share =
+            |lobe: Lobe| sample.lobes.iter().filter(|l| **l == lobe).count() as f32 / 20_000.0;
         // Lobar volume shares of adult lungs are roughly RUL 0.2, RML 0.1, RLL 0.25, LUL 0.25,
         // LLL 0.2; accept a band around each.
         let all: Vec<(Lobe, f32)> = Lobe::ALL.iter().map(|l| (*l, share(*l))).collect();
@@ -336,7 +346,10 @@ mod tests {
         assert_eq!(hosts.lobe_at(hosts.heart_center_mm), None);
         assert_eq!(hosts.lobe_at(Vec3::new(0.0, 0.0, 500.0)), None);
         assert_eq!(hosts.lobe_at(Vec3::new(-80.0, 10.0, 20.0)), Some(Lobe::RUL));
-        assert_eq!(hosts.lobe_at(Vec3::new(-80.0, 60.0, -120.0)), Some(Lobe::RLL));
+        assert_eq!(
+            hosts.lobe_at(Vec3::new(-80.0, 60.0, -120.0)),
+            Some(Lobe::RLL)
+        );
     }
 
     #[test]

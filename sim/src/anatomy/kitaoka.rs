@@ -17,8 +17,8 @@ pub fn daughter_diameter_mm(parent_diameter_mm: f32, flow_share: f32, exponent: 
 pub fn daughter_angle_rad(flow_share: f32, exponent: f32) -> f32 {
     // A share of exactly 0 would divide by zero; such a daughter would not be grown anyway.
     let r = flow_share.clamp(1e-6, 1.0);
-    let cos_theta =
-        (1.0 + r.powf(4.0 / exponent) - (1.0 - r).powf(4.0 / exponent)) / (2.0 * r.powf(2.0 / exponent));
+    let cos_theta = (1.0 + r.powf(4.0 / exponent) - (1.0 - r).powf(4.0 / exponent))
+        / (2.0 * r.powf(2.0 / exponent));
     cos_theta.clamp(-1.0, 1.0).acos()
 }
 

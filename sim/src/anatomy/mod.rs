@@ -21,7 +21,7 @@ pub use morphometry::{
     WeibelValues, morphometry, morphometry_pooled,
 };
 pub use params::TreeParams;
-pub use template::NAMES as BOYDEN_NAMES;
+pub use template::NAMES as CENTRAL_NAMES;
 pub use tree::{AirwayTree, Branch, BranchId, Lobe};
 
 /// Why a tree could not be grown.

@@ -231,8 +231,16 @@ impl Morphometry {
         let _ = writeln!(
             out,
             "{:>3} {:>6} | {:>15} {:>6} {:>6} | {:>15} {:>6} {:>6} | {:>13} {:>6}",
-            "gen", "count", "diameter mm", "Weib.", "Hors.", "length mm", "Weib.", "Hors.",
-            "angle deg", "Hors."
+            "gen",
+            "count",
+            "diameter mm",
+            "Weib.",
+            "Hors.",
+            "length mm",
+            "Weib.",
+            "Hors.",
+            "angle deg",
+            "Hors."
         );
         let dash = "—";
         let opt = |v: Option<f64>, prec: usize| match v {

@@ -21,16 +21,25 @@ pub struct TreeParams {
     pub heading_variation_deg: f32,
     /// Tracheal length, mm (before `scale`). Allowed 60–160.
     pub trachea_length_mm: f32,
-    /// Tracheal lumen diameter, mm (before `scale`). Allowed 10–28.
+    /// Tracheal lumen diameter, mm (before `scale`). Allowed 10–28. The adult default, 17.5, lies
+    /// between Horsfield's 16.5 and Weibel's 18.
     pub trachea_diameter_mm: f32,
     /// Angle of the right main bronchus from the tracheal axis, degrees. Allowed 10–45.
     pub rmb_angle_deg: f32,
     /// Angle of the left main bronchus from the tracheal axis, degrees. Allowed 25–75.
     pub lmb_angle_deg: f32,
-    /// Probability that a site where trifurcations are common (right upper lobar, left upper
-    /// division, left lower basal) trifurcates rather than bifurcating twice. Allowed 0–1.
+    /// Probability, drawn independently per patient and site, that a site where trifurcations
+    /// are common trifurcates rather than bifurcating twice. The sites: right upper lobar (RB1,
+    /// RB2, RB3 at once), bronchus intermedius (RML, RB6, RLL at once), left lower basal (LB7+8,
+    /// LB9, LB10 at once) and the left upper division's segments (LB1+2 and LB3 into subsegments
+    /// a, b, c). Allowed 0–1; the adult default is 0.3.
     pub trifurcation_probability: f32,
-    /// Kitaoka's diameter exponent n in d_parent^n = d_1^n + d_2^n. Allowed 2.0–3.5.
+    /// Kitaoka's diameter exponent n: a daughter carrying the flow share r gets d·r^(1/n), so
+    /// d_parent^n = d_1^n + d_2^n. Allowed 2.0–3.5. The adult default, 3.2, is a little above
+    /// Kitaoka's 2.8 and Murray's 3: with the uneven splits of volume filling it is the value at
+    /// which the grown population's per-generation mean diameters (generations 4–6) match
+    /// Weibel's and Horsfield's tables; 2.8 shrinks each generation by about 24 % instead of
+    /// their 20 %.
     pub diameter_exponent: f32,
     /// Distal branch length as a multiple of its diameter. Allowed 1.5–6.
     pub length_to_diameter: f32,
@@ -133,16 +142,31 @@ impl TreeParams {
         }
         range("scale", self.scale, 0.6, 1.3)?;
         range("variation", self.variation, 0.0, 0.3)?;
-        range("heading_variation_deg", self.heading_variation_deg, 0.0, 20.0)?;
+        range(
+            "heading_variation_deg",
+            self.heading_variation_deg,
+            0.0,
+            20.0,
+        )?;
         range("trachea_length_mm", self.trachea_length_mm, 60.0, 160.0)?;
         range("trachea_diameter_mm", self.trachea_diameter_mm, 10.0, 28.0)?;
         range("rmb_angle_deg", self.rmb_angle_deg, 10.0, 45.0)?;
         range("lmb_angle_deg", self.lmb_angle_deg, 25.0, 75.0)?;
-        range("trifurcation_probability", self.trifurcation_probability, 0.0, 1.0)?;
+        range(
+            "trifurcation_probability",
+            self.trifurcation_probability,
+            0.0,
+            1.0,
+        )?;
         range("diameter_exponent", self.diameter_exponent, 2.0, 3.5)?;
         range("length_to_diameter", self.length_to_diameter, 1.5, 6.0)?;
         range("plane_rotation_deg", self.plane_rotation_deg, 0.0, 180.0)?;
-        range("max_branch_angle_deg", self.max_branch_angle_deg, 20.0, 90.0)?;
+        range(
+            "max_branch_angle_deg",
+            self.max_branch_angle_deg,
+            20.0,
+            90.0,
+        )?;
         let trachea_d = self.trachea_diameter_mm * self.scale;
         if !(self.min_diameter_mm.is_finite()
             && self.min_diameter_mm > 0.0
@@ -180,7 +204,12 @@ impl TreeParams {
         range("lung_base_mm", self.lung_base_mm, 110.0, 240.0)?;
         range("lung_width_mm", self.lung_width_mm, 70.0, 170.0)?;
         range("lung_depth_mm", self.lung_depth_mm, 100.0, 230.0)?;
-        range("mediastinum_half_width_mm", self.mediastinum_half_width_mm, 15.0, 60.0)?;
+        range(
+            "mediastinum_half_width_mm",
+            self.mediastinum_half_width_mm,
+            15.0,
+            60.0,
+        )?;
         Ok(())
     }
 }
@@ -190,8 +219,31 @@ mod tests {
     use super::*;
 
     #[test]
+    fn round_trips_through_toml_and_rejects_unknown_keys() {
+        for name in ["adult", "small", "large"] {
+            let p = TreeParams::preset(name).expect("preset");
+            let text = toml::to_string(&p).expect("serialisable");
+            let back: TreeParams = toml::from_str(&text).expect("parses back");
+            assert_eq!(back, p, "{name}:\n{text}");
+        }
+        // Missing keys take the adult defaults.
+        let partial: TreeParams = toml::from_str("scale = 0.9\n").expect("partial file");
+        assert_eq!(partial.scale, 0.9);
+        assert_eq!(
+            partial.trachea_length_mm,
+            TreeParams::adult().trachea_length_mm
+        );
+        let err = toml::from_str::<TreeParams>("scale = 1.0\ntrachea_lenght_mm = 100.0\n")
+            .expect_err("misspelt key");
+        assert!(err.to_string().contains("trachea_lenght_mm"), "{err}");
+        assert!(TreeParams::preset("giant").is_err());
+    }
+
+    #[test]
     fn adult_is_valid_and_bad_values_name_the_field() {
-        TreeParams::adult().validate().expect("adult preset is valid");
+        TreeParams::adult()
+            .validate()
+            .expect("adult preset is valid");
         let mut p = TreeParams::adult();
         p.min_diameter_mm = 30.0;
         let err = p.validate().expect_err("min diameter above trachea");
@@ -201,6 +253,11 @@ mod tests {
         assert!(p.validate().expect_err("NaN").to_string().contains("scale"));
         let mut p = TreeParams::adult();
         p.lmb_angle_deg = 120.0;
-        assert!(p.validate().expect_err("angle").to_string().contains("lmb_angle_deg"));
+        assert!(
+            p.validate()
+                .expect_err("angle")
+                .to_string()
+                .contains("lmb_angle_deg")
+        );
     }
 }

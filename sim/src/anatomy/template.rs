@@ -179,15 +179,15 @@ const SPECS: [Spec; 35] = [
 
 /// The Boyden segmental bronchi: where distal growth starts.
 const SEGMENTAL: [usize; 18] = [
-    RB1, RB2, RB3, RB4, RB5, RB6, RB7, RB8, RB9, RB10, LB1_2, LB3, LB4, LB5, LB6, LB7_8, LB9,
-    LB10,
+    RB1, RB2, RB3, RB4, RB5, RB6, RB7, RB8, RB9, RB10, LB1_2, LB3, LB4, LB5, LB6, LB7_8, LB9, LB10,
 ];
 
-/// Every name the template gives, each appearing exactly once in every grown tree.
+/// Every name the central template gives (trachea, main, lobar, division and Boyden segmental
+/// bronchi), each appearing exactly once in every grown tree.
 pub const NAMES: [&str; 29] = [
-    "Trachea", "RMB", "LMB", "RUL", "RIB", "RML", "RLL", "LUL", "LUL-UD", "Lingula", "LLL",
-    "RB1", "RB2", "RB3", "RB4", "RB5", "RB6", "RB7", "RB8", "RB9", "RB10", "LB1+2", "LB3",
-    "LB4", "LB5", "LB6", "LB7+8", "LB9", "LB10",
+    "Trachea", "RMB", "LMB", "RUL", "RIB", "RML", "RLL", "LUL", "LUL-UD", "Lingula", "LLL", "RB1",
+    "RB2", "RB3", "RB4", "RB5", "RB6", "RB7", "RB8", "RB9", "RB10", "LB1+2", "LB3", "LB4", "LB5",
+    "LB6", "LB7+8", "LB9", "LB10",
 ];
 
 /// One central bronchus of a patient, ready to be laid out: parents precede children.
@@ -412,13 +412,18 @@ pub fn central_airways(params: &TreeParams, seed: u64) -> Vec<CentralBranch> {
     let mut varied = diameter.clone();
     varied[0] = diameter[0] * (1.0 + v * diameter_z[0]);
     for parent in 0..topo.len() {
-        let kids: Vec<usize> = (0..topo.len()).filter(|c| topo[*c].1 == Some(parent)).collect();
+        let kids: Vec<usize> = (0..topo.len())
+            .filter(|c| topo[*c].1 == Some(parent))
+            .collect();
         let total: f32 = kids.iter().map(|c| diameter[*c]).sum();
         if kids.is_empty() || total <= 0.0 {
             continue;
         }
-        let mean_shift: f32 =
-            kids.iter().map(|c| diameter[*c] * v * diameter_z[*c]).sum::<f32>() / total;
+        let mean_shift: f32 = kids
+            .iter()
+            .map(|c| diameter[*c] * v * diameter_z[*c])
+            .sum::<f32>()
+            / total;
         for c in kids {
             // The clamp only binds at extreme draws with the largest allowed variation.
             varied[c] = diameter[c] * (1.0 + v * diameter_z[c] - mean_shift).clamp(0.4, 1.6);
@@ -466,7 +471,10 @@ mod tests {
             };
             let topo = topology(&v);
             for name in NAMES {
-                let count = topo.iter().filter(|(s, _)| SPECS[*s].name == Some(name)).count();
+                let count = topo
+                    .iter()
+                    .filter(|(s, _)| SPECS[*s].name == Some(name))
+                    .count();
                 assert_eq!(count, 1, "{name} in {v:?}");
             }
             for (i, (_, parent)) in topo.iter().enumerate() {
@@ -477,7 +485,12 @@ mod tests {
             // Every branch that is not segmental has children (no dead-end trunks).
             for (i, (spec, _)) in topo.iter().enumerate() {
                 let has_kids = topo.iter().any(|(_, p)| *p == Some(i));
-                assert_eq!(has_kids, !SEGMENTAL.contains(spec), "{:?}", SPECS[*spec].name);
+                assert_eq!(
+                    has_kids,
+                    !SEGMENTAL.contains(spec),
+                    "{:?}",
+                    SPECS[*spec].name
+                );
             }
         }
     }
@@ -493,12 +506,18 @@ mod tests {
         let varied = central_airways(&params, 5);
         assert_eq!(base.len(), varied.len());
         let sum = |list: &[CentralBranch], parent: usize| -> f32 {
-            list.iter().filter(|b| b.parent == Some(parent)).map(|b| b.diameter_mm).sum()
+            list.iter()
+                .filter(|b| b.parent == Some(parent))
+                .map(|b| b.diameter_mm)
+                .sum()
         };
         let mut moved = 0;
         for parent in 0..base.len() {
             let (a, b) = (sum(&base, parent), sum(&varied, parent));
-            assert!((a - b).abs() < 1e-3 * a.max(1.0), "sum moved under {parent}: {a} vs {b}");
+            assert!(
+                (a - b).abs() < 1e-3 * a.max(1.0),
+                "sum moved under {parent}: {a} vs {b}"
+            );
         }
         for (a, b) in base.iter().zip(&varied) {
             if (a.diameter_mm - b.diameter_mm).abs() > 1e-3 {

@@ -126,7 +126,9 @@ impl AirwayTree {
 
     /// The first branch with this anatomical name.
     pub fn branch_by_name(&self, name: &str) -> Option<&Branch> {
-        self.branches.iter().find(|b| b.name.as_deref() == Some(name))
+        self.branches
+            .iter()
+            .find(|b| b.name.as_deref() == Some(name))
     }
 
     /// The trachea (branch 0), if the tree is not empty.
