@@ -14,8 +14,10 @@ use super::AnatomyError;
 pub struct TreeParams {
     /// Uniform size factor applied to every length and diameter (1.0 = adult; 0.6–1.3 allowed).
     pub scale: f32,
-    /// Relative per-patient variation (standard deviation as a fraction) of template lengths and
-    /// diameters, drawn from the seed. 0 gives the template itself. Allowed 0–0.3.
+    /// Relative per-patient variation (standard deviation as a fraction) of template lengths,
+    /// diameters and lung dimensions, drawn from the seed; diameters vary zero-sum among the
+    /// daughters of one branch point so that population means stay at the template's (see
+    /// `template.rs`). 0 gives the template itself. Allowed 0–0.3.
     pub variation: f32,
     /// Per-patient variation of template branch headings, degrees (standard deviation). 0–20.
     pub heading_variation_deg: f32,
@@ -51,11 +53,15 @@ pub struct TreeParams {
     /// Distal growth stops below this lumen diameter, mm (after `scale`). Must be positive and
     /// below the tracheal diameter.
     pub min_diameter_mm: f32,
-    /// Distal growth stops when a branch supplies less host volume than this, mm³. Allowed ≥ 0.
+    /// Distal growth stops when a branch supplies less host volume than this, mm³ (the adult
+    /// default, 1000 mm³ = 1 mL, is about seven host points: a guard against splitting thin
+    /// slivers of lung; the diameter limit usually stops growth first). Allowed ≥ 0.
     pub min_volume_mm3: f32,
     /// Hard cap on the Weibel generation of any branch. Allowed 8–30.
     pub max_generation: u32,
-    /// Amplitude of the gentle centerline curvature, as a fraction of branch length. 0–0.1.
+    /// Mean amplitude of the gentle centerline curvature (the arc's largest distance from its
+    /// chord), as a fraction of branch length; each branch draws between half and one and a half
+    /// times this, the trachea a quarter of that. 0–0.1.
     pub curvature: f32,
     /// Number of host points sampled in the lungs to steer distal growth (Tawhai's volume
     /// filling: each point stands for an equal share of lung volume). Allowed 2000–200000.
@@ -99,7 +105,7 @@ impl TreeParams {
             plane_rotation_deg: 90.0,
             max_branch_angle_deg: 60.0,
             min_diameter_mm: 2.0,
-            min_volume_mm3: 30.0,
+            min_volume_mm3: 1000.0,
             max_generation: 20,
             curvature: 0.03,
             host_points: 24_000,

@@ -51,6 +51,18 @@ pub enum Heading {
     },
 }
 
+/// A template bronchus's diameter.
+#[derive(Clone, Copy, Debug)]
+enum Diameter {
+    /// Mean lumen diameter, mm before scale.
+    Mm(f32),
+    /// `TreeParams::trachea_diameter_mm`.
+    TracheaParam,
+    /// From the daughters by Murray's law with the tree's diameter exponent (unnamed trunks, and
+    /// RLL, whose extent depends on the variant).
+    Murray,
+}
+
 /// One template entry.
 #[derive(Clone, Copy, Debug)]
 struct Spec {
@@ -58,12 +70,13 @@ struct Spec {
     name: Option<&'static str>,
     /// Lobe supplied.
     lobe: Option<Lobe>,
-    /// Initial heading (LPS, need not be unit length).
-    heading: [f32; 3],
-    /// Length, mm before scale.
-    length_mm: f32,
-    /// Mean lumen diameter, mm before scale; `None` = from the daughters by Murray's law.
-    diameter_mm: Option<f32>,
+    /// Initial heading (LPS, need not be unit length); `None` = the daughters' flow-weighted
+    /// mean heading (unnamed trunks).
+    heading: Option<[f32; 3]>,
+    /// Length, mm before scale; `None` = `TreeParams::trachea_length_mm` (the trachea).
+    length_mm: Option<f32>,
+    /// Mean lumen diameter.
+    diameter: Diameter,
 }
 
 const fn named(
@@ -71,14 +84,14 @@ const fn named(
     lobe: Option<Lobe>,
     heading: [f32; 3],
     length_mm: f32,
-    diameter_mm: Option<f32>,
+    diameter: Diameter,
 ) -> Spec {
     Spec {
         name: Some(name),
         lobe,
-        heading,
-        length_mm,
-        diameter_mm,
+        heading: Some(heading),
+        length_mm: Some(length_mm),
+        diameter,
     }
 }
 
@@ -86,9 +99,9 @@ const fn trunk(lobe: Lobe, length_mm: f32) -> Spec {
     Spec {
         name: None,
         lobe: Some(lobe),
-        heading: [0.0, 0.0, 0.0],
-        length_mm,
-        diameter_mm: None,
+        heading: None,
+        length_mm: Some(length_mm),
+        diameter: Diameter::Murray,
     }
 }
 
@@ -132,49 +145,163 @@ const LB10: usize = 34;
 
 use Lobe::{LLL as L_LL, LUL as L_UL, RLL as R_LL, RML as R_ML, RUL as R_UL};
 
-/// The template. Trachea and main bronchi take their length, diameter and angle from
-/// `TreeParams` (the values here are unused placeholders of the table's shape: zero).
+/// The template. The trachea takes its length and diameter from `TreeParams`, and the main
+/// bronchi their angles from the trachea (the headings here only say which way they lean).
 const SPECS: [Spec; 35] = [
-    named("Trachea", None, [0.0, 0.15, -1.0], 0.0, Some(0.0)),
+    Spec {
+        name: Some("Trachea"),
+        lobe: None,
+        heading: Some([0.0, 0.15, -1.0]),
+        length_mm: None,
+        diameter: Diameter::TracheaParam,
+    },
     // Main bronchi: RMB steeper, shorter, wider; LMB passes under the aortic arch. Lengths:
     // RMB to the RUL take-off ≈ 11 mm (0–29), LMB ≈ 50 mm. Diameters: LMB 12.4 ± 1.5 (men) /
     // 10.7 ± 1.0 (women); RMB wider.
-    named("RMB", None, [-0.45, 0.05, -0.9], 16.0, Some(13.4)),
-    named("LMB", None, [0.7, 0.1, -0.7], 46.0, Some(10.8)),
-    named("RUL", Some(R_UL), [-1.0, 0.1, 0.05], 12.0, Some(7.8)),
+    named("RMB", None, [-0.45, 0.05, -0.9], 16.0, Diameter::Mm(13.4)),
+    named("LMB", None, [0.7, 0.1, -0.7], 46.0, Diameter::Mm(10.8)),
+    named(
+        "RUL",
+        Some(R_UL),
+        [-1.0, 0.1, 0.05],
+        12.0,
+        Diameter::Mm(7.8),
+    ),
     // Bronchus intermedius ≈ 25 mm long, ≈ 10 mm wide; supplies two lobes, so no lobe.
-    named("RIB", None, [-0.2, 0.1, -1.0], 25.0, Some(9.8)),
-    named("RB1", Some(R_UL), [-0.35, 0.0, 0.95], 12.0, Some(4.8)),
-    named("RB2", Some(R_UL), [-0.5, 0.8, 0.3], 12.0, Some(4.8)),
-    named("RB3", Some(R_UL), [-0.55, -0.8, 0.0], 12.0, Some(5.0)),
+    named("RIB", None, [-0.2, 0.1, -1.0], 25.0, Diameter::Mm(9.8)),
+    named(
+        "RB1",
+        Some(R_UL),
+        [-0.35, 0.0, 0.95],
+        12.0,
+        Diameter::Mm(4.8),
+    ),
+    named("RB2", Some(R_UL), [-0.5, 0.8, 0.3], 12.0, Diameter::Mm(4.8)),
+    named(
+        "RB3",
+        Some(R_UL),
+        [-0.55, -0.8, 0.0],
+        12.0,
+        Diameter::Mm(5.0),
+    ),
     trunk(R_UL, 8.0),
-    named("RML", Some(R_ML), [-0.35, -0.75, -0.6], 14.0, Some(5.6)),
-    named("RB4", Some(R_ML), [-0.8, -0.5, -0.3], 10.0, Some(4.1)),
-    named("RB5", Some(R_ML), [-0.2, -0.9, -0.4], 10.0, Some(3.9)),
+    named(
+        "RML",
+        Some(R_ML),
+        [-0.35, -0.75, -0.6],
+        14.0,
+        Diameter::Mm(5.6),
+    ),
+    named(
+        "RB4",
+        Some(R_ML),
+        [-0.8, -0.5, -0.3],
+        10.0,
+        Diameter::Mm(4.1),
+    ),
+    named(
+        "RB5",
+        Some(R_ML),
+        [-0.2, -0.9, -0.4],
+        10.0,
+        Diameter::Mm(3.9),
+    ),
     // The lower lobe bronchus: to the RB6 take-off, or (RIB trifurcation) the basal stem.
-    named("RLL", Some(R_LL), [-0.2, 0.3, -1.0], 10.0, None),
-    named("RB6", Some(R_LL), [-0.2, 1.0, -0.1], 10.0, Some(5.2)),
+    named("RLL", Some(R_LL), [-0.2, 0.3, -1.0], 10.0, Diameter::Murray),
+    named(
+        "RB6",
+        Some(R_LL),
+        [-0.2, 1.0, -0.1],
+        10.0,
+        Diameter::Mm(5.2),
+    ),
     trunk(R_LL, 10.0),
-    named("RB7", Some(R_LL), [0.1, 0.0, -1.0], 10.0, Some(4.2)),
+    named("RB7", Some(R_LL), [0.1, 0.0, -1.0], 10.0, Diameter::Mm(4.2)),
     trunk(R_LL, 8.0),
-    named("RB8", Some(R_LL), [-0.3, -0.6, -0.8], 12.0, Some(4.6)),
+    named(
+        "RB8",
+        Some(R_LL),
+        [-0.3, -0.6, -0.8],
+        12.0,
+        Diameter::Mm(4.6),
+    ),
     trunk(R_LL, 8.0),
-    named("RB9", Some(R_LL), [-0.7, 0.2, -0.7], 12.0, Some(4.6)),
-    named("RB10", Some(R_LL), [-0.3, 0.6, -0.75], 12.0, Some(4.8)),
-    named("LUL", Some(L_UL), [0.8, -0.45, 0.1], 12.0, Some(8.4)),
-    named("LUL-UD", Some(L_UL), [0.45, -0.35, 0.5], 10.0, Some(6.8)),
-    named("Lingula", Some(L_UL), [0.45, -0.7, -0.55], 14.0, Some(5.4)),
-    named("LB1+2", Some(L_UL), [0.3, 0.4, 0.9], 12.0, Some(4.8)),
-    named("LB3", Some(L_UL), [0.4, -0.9, 0.1], 12.0, Some(4.6)),
-    named("LB4", Some(L_UL), [0.7, -0.6, -0.3], 10.0, Some(3.8)),
-    named("LB5", Some(L_UL), [0.4, -0.7, -0.6], 10.0, Some(3.8)),
-    named("LLL", Some(L_LL), [0.2, 0.3, -1.0], 14.0, Some(7.6)),
-    named("LB6", Some(L_LL), [0.2, 1.0, -0.1], 10.0, Some(5.0)),
+    named(
+        "RB9",
+        Some(R_LL),
+        [-0.7, 0.2, -0.7],
+        12.0,
+        Diameter::Mm(4.6),
+    ),
+    named(
+        "RB10",
+        Some(R_LL),
+        [-0.3, 0.6, -0.75],
+        12.0,
+        Diameter::Mm(4.8),
+    ),
+    named(
+        "LUL",
+        Some(L_UL),
+        [0.8, -0.45, 0.1],
+        12.0,
+        Diameter::Mm(8.4),
+    ),
+    named(
+        "LUL-UD",
+        Some(L_UL),
+        [0.45, -0.35, 0.5],
+        10.0,
+        Diameter::Mm(6.8),
+    ),
+    named(
+        "Lingula",
+        Some(L_UL),
+        [0.45, -0.7, -0.55],
+        14.0,
+        Diameter::Mm(5.4),
+    ),
+    named(
+        "LB1+2",
+        Some(L_UL),
+        [0.3, 0.4, 0.9],
+        12.0,
+        Diameter::Mm(4.8),
+    ),
+    named("LB3", Some(L_UL), [0.4, -0.9, 0.1], 12.0, Diameter::Mm(4.6)),
+    named(
+        "LB4",
+        Some(L_UL),
+        [0.7, -0.6, -0.3],
+        10.0,
+        Diameter::Mm(3.8),
+    ),
+    named(
+        "LB5",
+        Some(L_UL),
+        [0.4, -0.7, -0.6],
+        10.0,
+        Diameter::Mm(3.8),
+    ),
+    named("LLL", Some(L_LL), [0.2, 0.3, -1.0], 14.0, Diameter::Mm(7.6)),
+    named("LB6", Some(L_LL), [0.2, 1.0, -0.1], 10.0, Diameter::Mm(5.0)),
     trunk(L_LL, 12.0),
-    named("LB7+8", Some(L_LL), [0.2, -0.6, -0.8], 12.0, Some(4.8)),
+    named(
+        "LB7+8",
+        Some(L_LL),
+        [0.2, -0.6, -0.8],
+        12.0,
+        Diameter::Mm(4.8),
+    ),
     trunk(L_LL, 8.0),
-    named("LB9", Some(L_LL), [0.7, 0.2, -0.7], 12.0, Some(4.4)),
-    named("LB10", Some(L_LL), [0.3, 0.6, -0.75], 12.0, Some(4.6)),
+    named("LB9", Some(L_LL), [0.7, 0.2, -0.7], 12.0, Diameter::Mm(4.4)),
+    named(
+        "LB10",
+        Some(L_LL),
+        [0.3, 0.6, -0.75],
+        12.0,
+        Diameter::Mm(4.6),
+    ),
 ];
 
 /// The Boyden segmental bronchi: where distal growth starts.
@@ -346,14 +473,10 @@ pub fn central_airways(params: &TreeParams, seed: u64) -> Vec<CentralBranch> {
     let mut diameter = vec![0.0f32; topo.len()];
     for i in (0..topo.len()).rev() {
         let (spec, _) = topo[i];
-        let spec_d = if spec == TRACHEA {
-            Some(params.trachea_diameter_mm)
-        } else {
-            SPECS[spec].diameter_mm
-        };
-        diameter[i] = match spec_d {
-            Some(d) => d * s,
-            None => {
+        diameter[i] = match SPECS[spec].diameter {
+            Diameter::Mm(d) => d * s,
+            Diameter::TracheaParam => params.trachea_diameter_mm * s,
+            Diameter::Murray => {
                 let sum: f32 = topo
                     .iter()
                     .enumerate()
@@ -368,8 +491,8 @@ pub fn central_airways(params: &TreeParams, seed: u64) -> Vec<CentralBranch> {
     let mut world_heading = vec![Vec3::ZERO; topo.len()];
     for i in (0..topo.len()).rev() {
         let (spec, _) = topo[i];
-        world_heading[i] = if SPECS[spec].name.is_some() {
-            Vec3::from(SPECS[spec].heading).normalize_or_zero()
+        world_heading[i] = if let Some(h) = SPECS[spec].heading {
+            Vec3::from(h).normalize_or_zero()
         } else {
             topo.iter()
                 .enumerate()
@@ -392,11 +515,11 @@ pub fn central_airways(params: &TreeParams, seed: u64) -> Vec<CentralBranch> {
         let heading = match *spec {
             RMB => Heading::FromParent {
                 angle_rad: (params.rmb_angle_deg.to_radians() + heading_sd * heading_z).max(0.0),
-                toward: Vec3::from(SPECS[RMB].heading),
+                toward: world_heading[i],
             },
             LMB => Heading::FromParent {
                 angle_rad: (params.lmb_angle_deg.to_radians() + heading_sd * heading_z).max(0.0),
-                toward: Vec3::from(SPECS[LMB].heading),
+                toward: world_heading[i],
             },
             _ => Heading::World(jitter_direction(
                 world_heading[i],
@@ -433,11 +556,7 @@ pub fn central_airways(params: &TreeParams, seed: u64) -> Vec<CentralBranch> {
     topo.iter()
         .enumerate()
         .map(|(i, (spec, parent))| {
-            let base_length = if *spec == TRACHEA {
-                params.trachea_length_mm
-            } else {
-                SPECS[*spec].length_mm
-            };
+            let base_length = SPECS[*spec].length_mm.unwrap_or(params.trachea_length_mm);
             CentralBranch {
                 name: SPECS[*spec].name,
                 parent: *parent,

@@ -54,7 +54,8 @@ pub struct Branch {
     pub generation: u32,
     /// Horsfield order: 1 for terminal branches, otherwise 1 + the largest order of the children.
     pub horsfield_order: u32,
-    /// The lobe this branch supplies; `None` for trachea and main bronchi.
+    /// The lobe this branch supplies; `None` for the trachea, the main bronchi and the bronchus
+    /// intermedius (which supplies two lobes).
     pub lobe: Option<Lobe>,
     /// Centerline polyline from proximal to distal, LPS world millimetres. The first point is
     /// the parent's last point, so parent and child centerlines meet.
