@@ -26,7 +26,11 @@
 //! # Ok::<(), bronchosim::anatomy::AnatomyError>(())
 //! ```
 
+pub mod airway;
 pub mod anatomy;
+pub mod camera;
 pub mod mesh;
 pub mod pose;
+pub mod raycast;
+pub mod render;
 pub mod seed;
