@@ -188,9 +188,9 @@ struct BrickOut {
     evaluations: u64,
 }
 
-/// Counters describing one extraction, for benchmarks and tests.
+/// Counters describing one mesh build (extraction and simplification), for benchmarks and tests.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct ExtractStats {
+pub struct MeshStats {
     /// Bricks marched (each counted once, however often it was re-run).
     pub bricks: usize,
     /// Bricks that were marched only because a neighbour requested it (closure fix-ups).
@@ -201,13 +201,15 @@ pub struct ExtractStats {
     pub rounds: usize,
     /// Field evaluations at grid points.
     pub evaluations: u64,
+    /// Triangles straight out of marching tetrahedra, before simplification.
+    pub extracted_triangles: usize,
 }
 
 /// An extracted surface: positions, triangles and the extraction counters.
 pub(crate) struct RawMesh {
     pub(crate) positions: Vec<Vec3>,
     pub(crate) triangles: Vec<[u32; 3]>,
-    pub(crate) stats: ExtractStats,
+    pub(crate) stats: MeshStats,
 }
 
 #[inline]
@@ -230,7 +232,7 @@ pub(crate) fn extract(field: &LumenField) -> Result<RawMesh, MeshError> {
         .map(|c| (c.key, 0))
         .collect();
     let initial: std::collections::BTreeSet<u64> = jobs.iter().map(|j| j.0).collect();
-    let mut stats = ExtractStats::default();
+    let mut stats = MeshStats::default();
     while !jobs.is_empty() {
         stats.rounds += 1;
         stats.brick_runs += jobs.len();

@@ -31,13 +31,14 @@
 mod extract;
 mod params;
 mod sdf;
+mod simplify;
 pub mod topology;
 mod trimesh;
 
 use glam::Vec3;
 use rayon::prelude::*;
 
-pub use extract::ExtractStats;
+pub use extract::MeshStats;
 pub use params::MeshParams;
 pub use sdf::{FieldSample, LumenField};
 pub use trimesh::TriMesh;
@@ -112,11 +113,32 @@ pub fn build(tree: &AirwayTree, params: &MeshParams) -> Result<TriMesh, MeshErro
 pub fn build_with_stats(
     tree: &AirwayTree,
     params: &MeshParams,
-) -> Result<(TriMesh, ExtractStats), MeshError> {
+) -> Result<(TriMesh, MeshStats), MeshError> {
     let field = LumenField::new(tree, params)?;
     let raw = extract::extract(&field)?;
-    let mesh = with_attributes(&field, raw.positions, raw.triangles);
-    Ok((mesh, raw.stats))
+    let mut stats = raw.stats;
+    stats.extracted_triangles = raw.triangles.len();
+    let (positions, triangles) =
+        if params.simplify_error_fraction > 0.0 && params.simplify_max_error_mm > 0.0 {
+            // The tolerance near a vertex: a fraction of the thinnest airway in its cell.
+            let tolerance_mm: Vec<f32> = raw
+                .positions
+                .par_iter()
+                .map(|&p| {
+                    let r = field.plan_at(p).map_or(0.0, |plan| plan.r_min_mm);
+                    (params.simplify_error_fraction * r).min(params.simplify_max_error_mm)
+                })
+                .collect();
+            let settings = simplify::Settings {
+                region_mm: 4.0 * field.cell_mm(),
+                max_edge_mm: 8.0 * params.voxel_mm,
+            };
+            simplify::simplify(raw.positions, raw.triangles, &tolerance_mm, settings)
+        } else {
+            (raw.positions, raw.triangles)
+        };
+    let mesh = with_attributes(&field, positions, triangles);
+    Ok((mesh, stats))
 }
 
 /// Computes normals, branch ids and surface coordinates at every vertex.

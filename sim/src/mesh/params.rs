@@ -38,6 +38,14 @@ pub struct MeshParams {
     /// Spatial frequency of the mucosal undulation, cycles per mm (0.3: bumps about 3 mm
     /// apart). Allowed 0.01–2.
     pub mucosa_frequency_per_mm: f32,
+    /// Simplification tolerance as a fraction of the local airway radius: after extraction,
+    /// vertices are merged while the surface moves less than this (0.02: a 2 mm airway keeps
+    /// its voxel-level roundness, the trachea may use much larger triangles). 0 turns
+    /// simplification off. Allowed 0–0.1.
+    pub simplify_error_fraction: f32,
+    /// Cap on the simplification tolerance, mm, so that cartilage ridges and the mucosal
+    /// undulation keep their relief in wide airways. 0 turns simplification off. Allowed 0–0.5.
+    pub simplify_max_error_mm: f32,
 }
 
 impl Default for MeshParams {
@@ -51,6 +59,8 @@ impl Default for MeshParams {
             membranous_flattening: 0.2,
             mucosa_amplitude_mm: 0.06,
             mucosa_frequency_per_mm: 0.3,
+            simplify_error_fraction: 0.02,
+            simplify_max_error_mm: 0.03,
         }
     }
 }
@@ -82,6 +92,8 @@ impl MeshParams {
         range("membranous_flattening", self.membranous_flattening, 0.0, 0.25)?;
         range("mucosa_amplitude_mm", self.mucosa_amplitude_mm, 0.0, 0.3)?;
         range("mucosa_frequency_per_mm", self.mucosa_frequency_per_mm, 0.01, 2.0)?;
+        range("simplify_error_fraction", self.simplify_error_fraction, 0.0, 0.1)?;
+        range("simplify_max_error_mm", self.simplify_max_error_mm, 0.0, 0.5)?;
         Ok(())
     }
 }
@@ -97,7 +109,7 @@ mod tests {
 
     #[test]
     fn bad_values_name_the_field() {
-        let cases: [(&str, fn(&mut MeshParams)); 9] = [
+        let cases: [(&str, fn(&mut MeshParams)); 11] = [
             ("voxel_mm", |p| p.voxel_mm = 0.0),
             ("voxel_mm", |p| p.voxel_mm = f32::NAN),
             ("blend_fraction", |p| p.blend_fraction = -0.1),
@@ -107,6 +119,8 @@ mod tests {
             ("membranous_flattening", |p| p.membranous_flattening = 0.5),
             ("mucosa_amplitude_mm", |p| p.mucosa_amplitude_mm = -1.0),
             ("mucosa_frequency_per_mm", |p| p.mucosa_frequency_per_mm = 0.0),
+            ("simplify_error_fraction", |p| p.simplify_error_fraction = 0.2),
+            ("simplify_max_error_mm", |p| p.simplify_max_error_mm = -0.1),
         ];
         for (field, spoil) in cases {
             let mut p = MeshParams::default();

@@ -123,6 +123,8 @@ pub(crate) struct Plan {
     members: Vec<u32>,
     /// Largest Lipschitz bound of the modulated distances of `segs`.
     pub(crate) lipschitz: f32,
+    /// Smallest radius of any segment of `segs`, mm.
+    pub(crate) r_min_mm: f32,
 }
 
 /// A hash cell: its key, whether the surface may pass through it, and its plan.
@@ -364,7 +366,7 @@ impl LumenField {
     }
 
     /// The plan that owns `p` (the cell containing it), if any.
-    fn plan_at(&self, p: Vec3) -> Option<&Plan> {
+    pub(crate) fn plan_at(&self, p: Vec3) -> Option<&Plan> {
         let s = 1.0 / self.cell_mm();
         let c = [(p.x * s).floor(), (p.y * s).floor(), (p.z * s).floor()];
         if c.iter().any(|v| !v.is_finite() || v.abs() >= (1 << 20) as f32) {
@@ -477,6 +479,9 @@ impl LumenField {
                     best = (d, si);
                 }
             }
+            if let Some(s) = self.segments.get(best.1 as usize) {
+                best.0 += self.ring_mm(s, p);
+            }
             *run = best;
             start = end as usize;
         }
@@ -505,28 +510,42 @@ impl LumenField {
         (value, dominant)
     }
 
-    /// Modulated distance of one segment.
+    /// Distance of one segment's rounded cone, flattened on the posterior side for the trachea
+    /// and main bronchi.
     #[inline]
     fn segment_mm(&self, s: &Segment, p: Vec3) -> f32 {
-        let (t, rel, r) = s.project(p);
-        let mut d = rel.length() - r;
-        if let Some(w) = &s.wall {
-            let side = rel.dot(w.posterior);
-            d = smax(d, side - w.keep * r, w.smooth_mm);
-            if w.ring_depth_mm > 0.0 {
-                let along = s.along0 + t * s.len;
-                let k = (along / self.ring_spacing_mm).floor();
-                if k >= w.ring_first as f32 && k <= w.ring_last as f32 {
-                    let x = along - (k + 0.5) * self.ring_spacing_mm;
-                    let half = 0.5 * self.ring_width_mm;
-                    if x.abs() < half {
-                        let c_shape = 1.0 - smoothstep(RING_U0, RING_U1, side / r);
-                        d += w.ring_depth_mm * c_shape * 0.5 * (1.0 + (PI * x / half).cos());
-                    }
-                }
-            }
+        let (_, rel, r) = s.project(p);
+        let d = rel.length() - r;
+        match &s.wall {
+            Some(w) => smax(d, rel.dot(w.posterior) - w.keep * r, w.smooth_mm),
+            None => d,
         }
-        d
+    }
+
+    /// Height of the cartilage ridge at `p` on segment `s` (0 off the rings). Applied to a
+    /// branch after the minimum over its segments, with the winning segment's arc length, so a
+    /// ring crossing a segment joint is not notched by the neighbouring segment's end cap.
+    #[inline]
+    fn ring_mm(&self, s: &Segment, p: Vec3) -> f32 {
+        let Some(w) = &s.wall else {
+            return 0.0;
+        };
+        if w.ring_depth_mm <= 0.0 {
+            return 0.0;
+        }
+        let (t, rel, r) = s.project(p);
+        let along = s.along0 + t * s.len;
+        let k = (along / self.ring_spacing_mm).floor();
+        if k < w.ring_first as f32 || k > w.ring_last as f32 {
+            return 0.0;
+        }
+        let x = along - (k + 0.5) * self.ring_spacing_mm;
+        let half = 0.5 * self.ring_width_mm;
+        if x.abs() >= half {
+            return 0.0;
+        }
+        let c_shape = 1.0 - smoothstep(RING_U0, RING_U1, rel.dot(w.posterior) / r);
+        w.ring_depth_mm * c_shape * 0.5 * (1.0 + (PI * x / half).cos())
     }
 
     /// Buckets the segments into cells (see the module documentation).
@@ -585,9 +604,11 @@ impl LumenField {
         let mut run_end = Vec::new();
         let mut run_branch = Vec::new();
         let mut lipschitz = 1.0f32;
+        let mut r_min_mm = f32::INFINITY;
         for (i, &si) in segs.iter().enumerate() {
             let s = &self.segments[si as usize];
             lipschitz = lipschitz.max(s.lipschitz);
+            r_min_mm = r_min_mm.min(s.r0.min(s.r0 + s.dr));
             if run_branch.last() != Some(&s.branch) {
                 if i > 0 {
                     run_end.push(i as u32);
@@ -628,6 +649,7 @@ impl LumenField {
             groups,
             members,
             lipschitz,
+            r_min_mm,
         }
     }
 }

@@ -222,10 +222,20 @@ fn straight_tube_vertices_lie_at_the_radius() {
             assert!((along - (10.0 - p.z)).abs() < 1e-3, "along {along} at z {}", p.z);
         }
     }
-    // Volume of a capsule, to the faceting of a 2 mm tube.
+    // Volume of a capsule: to 1 % straight from the grid, and to the simplification's chords
+    // (at most 2 × its tolerance over the radius) after it.
     let capsule = PI * 4.0 * 20.0 + 4.0 / 3.0 * PI * 8.0;
     let rel = (r.signed_volume_mm3 as f32 - capsule).abs() / capsule;
-    assert!(rel < 0.01, "volume {} vs {capsule}", r.signed_volume_mm3);
+    assert!(rel < 2.0 * params.simplify_error_fraction, "volume {} vs {capsule}", r.signed_volume_mm3);
+    let unsimplified = MeshParams {
+        simplify_error_fraction: 0.0,
+        ..params.clone()
+    };
+    let full = build(&t, &unsimplified).expect("mesh");
+    let r_full = assert_valid(&full, "tube, not simplified");
+    let rel = (r_full.signed_volume_mm3 as f32 - capsule).abs() / capsule;
+    assert!(rel < 0.01, "volume {} vs {capsule}", r_full.signed_volume_mm3);
+    assert!(full.triangle_count() > mesh.triangle_count());
     // Outward triangles agree with the field normals.
     for t in 0..mesh.triangle_count() {
         let [a, b, c] = mesh.triangle_positions(t);

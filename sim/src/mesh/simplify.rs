@@ -1,0 +1,448 @@
+//! Topology-preserving simplification of the extracted surface.
+//!
+//! Marching tetrahedra on a uniform grid puts about seven triangles on every voxel face's worth
+//! of surface, many of them slivers, whatever the local curvature: the trachea gets the same
+//! density as a 2 mm bronchiole. The ray caster renders every triangle, so the mesh is reduced
+//! here by half-edge collapses ordered by quadric error (Garland & Heckbert 1997), keeping the
+//! surviving vertices exactly where the extractor put them (on the surface).
+//!
+//! A collapse of `v` into its neighbour `u` is made only if
+//! - the link condition holds (`u` and `v` share exactly the two neighbours opposite their
+//!   edge), which keeps a closed 2-manifold closed and manifold (Dey et al. 1999);
+//! - the area-weighted mean squared distance of `u` to the planes of the original triangles
+//!   merged into both stays below the local tolerance squared (a fraction of the airway radius,
+//!   capped in millimetres, so a 2 mm bronchiole stays round and rings and mucosa keep their
+//!   relief);
+//! - no moved triangle flips or turns more than 45° from the fan it replaces, none becomes a
+//!   worse sliver than the ones it replaces (below radius ratio 0.15), and no edge grows past
+//!   `max_edge_mm`.
+//!
+//! Work is split into cubic regions processed in parallel; vertices used by triangles of two
+//! regions stay fixed. A second pass with the regions shifted by half their size frees those
+//! seams. Regions are processed in key order with a deterministic priority order (cost, then
+//! vertex ids), so the result does not depend on the thread count.
+
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+
+use glam::{DVec3, Vec3};
+use rayon::prelude::*;
+
+/// Quadric of squared plane distances, `pᵀ A p + 2 bᵀ p + c`, stored as
+/// `[a00, a01, a02, a11, a12, a22, b0, b1, b2, c]`.
+type Quadric = [f64; 10];
+
+fn plane_quadric(n: DVec3, d: f64, w: f64) -> Quadric {
+    [
+        w * n.x * n.x,
+        w * n.x * n.y,
+        w * n.x * n.z,
+        w * n.y * n.y,
+        w * n.y * n.z,
+        w * n.z * n.z,
+        w * n.x * d,
+        w * n.y * d,
+        w * n.z * d,
+        w * d * d,
+    ]
+}
+
+fn add(a: &mut Quadric, b: &Quadric) {
+    for (x, y) in a.iter_mut().zip(b) {
+        *x += *y;
+    }
+}
+
+fn eval(q: &Quadric, p: DVec3) -> f64 {
+    let [a00, a01, a02, a11, a12, a22, b0, b1, b2, c] = *q;
+    let ax = a00 * p.x + a01 * p.y + a02 * p.z;
+    let ay = a01 * p.x + a11 * p.y + a12 * p.z;
+    let az = a02 * p.x + a12 * p.y + a22 * p.z;
+    (p.x * ax + p.y * ay + p.z * az + 2.0 * (b0 * p.x + b1 * p.y + b2 * p.z) + c).max(0.0)
+}
+
+/// Radius ratio-like quality in (0, 1]: 1 for an equilateral triangle, 0 for a degenerate one.
+fn quality(a: Vec3, b: Vec3, c: Vec3) -> f32 {
+    let area2 = (b - a).cross(c - a).length();
+    let sum = (b - a).length_squared() + (c - b).length_squared() + (a - c).length_squared();
+    if sum > 0.0 {
+        2.0 * 3f32.sqrt() * area2 / sum
+    } else {
+        0.0
+    }
+}
+
+/// Settings of one simplification.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Settings {
+    /// Edge of a parallel work region, mm.
+    pub(crate) region_mm: f32,
+    /// No edge may grow longer than this, mm.
+    pub(crate) max_edge_mm: f32,
+}
+
+/// Simplifies a closed manifold mesh in place; `tolerance_mm[v]` is the allowed error near `v`.
+/// Returns the new positions and triangles (vertices renumbered, unused ones dropped).
+pub(crate) fn simplify(
+    positions: Vec<Vec3>,
+    triangles: Vec<[u32; 3]>,
+    tolerance_mm: &[f32],
+    settings: Settings,
+) -> (Vec<Vec3>, Vec<[u32; 3]>) {
+    let mut tris = triangles;
+    // Quadrics of the original surface, carried through both passes.
+    let mut quadrics = vec![[0.0f64; 10]; positions.len()];
+    let mut weights = vec![0.0f64; positions.len()];
+    for t in &tris {
+        let [a, b, c] = t.map(|i| positions[i as usize].as_dvec3());
+        let n = (b - a).cross(c - a);
+        let area2 = n.length();
+        if area2 <= 0.0 {
+            continue;
+        }
+        let n = n / area2;
+        let q = plane_quadric(n, -n.dot(a), area2);
+        for &v in t {
+            add(&mut quadrics[v as usize], &q);
+            weights[v as usize] += area2;
+        }
+    }
+    let mut alive = vec![true; positions.len()];
+    for shift in [0.0, 0.5] {
+        let regions = region_groups(&positions, &tris, settings.region_mm, shift);
+        let outs: Vec<RegionOut> = regions
+            .par_iter()
+            .map(|g| {
+                simplify_region(
+                    &positions,
+                    &quadrics,
+                    &weights,
+                    tolerance_mm,
+                    &g.tris,
+                    &g.frozen_global,
+                    settings,
+                    &tris,
+                )
+            })
+            .collect();
+        let mut next = Vec::with_capacity(tris.len());
+        for out in outs {
+            next.extend(out.tris);
+            for v in out.removed {
+                alive[v as usize] = false;
+            }
+            for (v, q, w) in out.merged {
+                quadrics[v as usize] = q;
+                weights[v as usize] = w;
+            }
+        }
+        tris = next;
+    }
+    // Renumber the survivors in their original order.
+    let mut remap = vec![u32::MAX; positions.len()];
+    let mut out_pos = Vec::new();
+    let mut used = vec![false; positions.len()];
+    for t in &tris {
+        for &v in t {
+            used[v as usize] = true;
+        }
+    }
+    for (v, p) in positions.iter().enumerate() {
+        if alive[v] && used[v] {
+            remap[v] = out_pos.len() as u32;
+            out_pos.push(*p);
+        }
+    }
+    let out_tris = tris
+        .iter()
+        .map(|t| t.map(|v| remap[v as usize]))
+        .collect();
+    (out_pos, out_tris)
+}
+
+/// One region's triangles (indices into the global triangle list) and its frozen vertices.
+struct Region {
+    tris: Vec<u32>,
+    frozen_global: Vec<u32>,
+}
+
+/// Groups triangles by the region holding their centroid, in region key order.
+fn region_groups(positions: &[Vec3], tris: &[[u32; 3]], region_mm: f32, shift: f32) -> Vec<Region> {
+    let key = |t: &[u32; 3]| -> u64 {
+        let c = (positions[t[0] as usize] + positions[t[1] as usize] + positions[t[2] as usize])
+            / 3.0;
+        let r = (c / region_mm + Vec3::splat(shift)).floor();
+        let f = |v: f32| ((v as i64) + (1 << 20)) as u64 & 0x1f_ffff;
+        (f(r.x) << 42) | (f(r.y) << 21) | f(r.z)
+    };
+    let keys: Vec<u64> = tris.par_iter().map(key).collect();
+    // Which region each vertex belongs to, or u64::MAX when it is shared by several.
+    let mut vregion = vec![u64::MAX - 1; positions.len()];
+    for (t, &k) in tris.iter().zip(&keys) {
+        for &v in t {
+            let r = &mut vregion[v as usize];
+            if *r == u64::MAX - 1 {
+                *r = k;
+            } else if *r != k {
+                *r = u64::MAX;
+            }
+        }
+    }
+    let mut order: Vec<u32> = (0..tris.len() as u32).collect();
+    order.par_sort_by_key(|&t| (keys[t as usize], t));
+    let mut groups = Vec::new();
+    let mut i = 0;
+    while i < order.len() {
+        let k = keys[order[i] as usize];
+        let mut j = i;
+        while j < order.len() && keys[order[j] as usize] == k {
+            j += 1;
+        }
+        let members = order[i..j].to_vec();
+        let mut frozen: Vec<u32> = members
+            .iter()
+            .flat_map(|&t| tris[t as usize])
+            .filter(|&v| vregion[v as usize] == u64::MAX)
+            .collect();
+        frozen.sort_unstable();
+        frozen.dedup();
+        groups.push(Region {
+            tris: members,
+            frozen_global: frozen,
+        });
+        i = j;
+    }
+    groups
+}
+
+/// What one region produced.
+struct RegionOut {
+    /// Surviving triangles, global vertex ids.
+    tris: Vec<[u32; 3]>,
+    /// Global ids of the vertices collapsed away.
+    removed: Vec<u32>,
+    /// Accumulated quadrics of the vertices that absorbed others.
+    merged: Vec<(u32, Quadric, f64)>,
+}
+
+/// Sequential quadric-error simplification of one region with its frozen seam vertices.
+#[expect(clippy::too_many_arguments, reason = "one call site; the pieces are the shared mesh")]
+fn simplify_region(
+    positions: &[Vec3],
+    quadrics: &[Quadric],
+    weights: &[f64],
+    tolerance_mm: &[f32],
+    region_tris: &[u32],
+    frozen_global: &[u32],
+    settings: Settings,
+    all_tris: &[[u32; 3]],
+) -> RegionOut {
+    // Local numbering: vertices in ascending global id.
+    let mut global: Vec<u32> = region_tris
+        .iter()
+        .flat_map(|&t| all_tris[t as usize])
+        .collect();
+    global.sort_unstable();
+    global.dedup();
+    let local = |g: u32| global.binary_search(&g).unwrap_or(usize::MAX) as u32;
+    let n = global.len();
+    let pos: Vec<Vec3> = global.iter().map(|&g| positions[g as usize]).collect();
+    let mut q: Vec<Quadric> = global.iter().map(|&g| quadrics[g as usize]).collect();
+    let mut w: Vec<f64> = global.iter().map(|&g| weights[g as usize]).collect();
+    let tol2: Vec<f64> = global
+        .iter()
+        .map(|&g| f64::from(tolerance_mm[g as usize]).powi(2))
+        .collect();
+    let mut frozen = vec![false; n];
+    for &g in frozen_global {
+        let l = local(g) as usize;
+        if l < n {
+            frozen[l] = true;
+        }
+    }
+    let mut tris: Vec<[u32; 3]> = region_tris
+        .iter()
+        .map(|&t| all_tris[t as usize].map(local))
+        .collect();
+    let mut tri_alive = vec![true; tris.len()];
+    let mut vtris: Vec<Vec<u32>> = vec![Vec::new(); n];
+    for (ti, t) in tris.iter().enumerate() {
+        for &v in t {
+            vtris[v as usize].push(ti as u32);
+        }
+    }
+    let mut alive = vec![true; n];
+    let mut version = vec![0u32; n];
+    let max_edge2 = settings.max_edge_mm * settings.max_edge_mm;
+
+    // Cost of collapsing `from` into `to` (the survivor keeps its position).
+    let cost = |q: &[Quadric], w: &[f64], from: usize, to: usize| -> f64 {
+        let mut sum = q[from];
+        add(&mut sum, &q[to]);
+        let ws = w[from] + w[to];
+        if ws > 0.0 {
+            eval(&sum, pos[to].as_dvec3()) / ws
+        } else {
+            0.0
+        }
+    };
+    // Best direction for edge (a, b): Some((cost, from, to)) within tolerance.
+    let best = |q: &[Quadric], w: &[f64], a: usize, b: usize| -> Option<(f64, usize, usize)> {
+        let limit = tol2[a].min(tol2[b]);
+        let mut pick: Option<(f64, usize, usize)> = None;
+        // Seam vertices have triangles in other regions, so their fans (and the link condition)
+        // are only known in full for vertices of this region alone: both ends must be free.
+        if frozen[a] || frozen[b] {
+            return None;
+        }
+        for (from, to) in [(a, b), (b, a)] {
+            let c = cost(q, w, from, to);
+            if c <= limit && pick.is_none_or(|p| c < p.0) {
+                pick = Some((c, from, to));
+            }
+        }
+        pick
+    };
+
+    type Entry = Reverse<(u64, u32, u32, u32, u32)>;
+    let mut heap: BinaryHeap<Entry> = BinaryHeap::new();
+    let push = |heap: &mut BinaryHeap<Entry>, version: &[u32], c: (f64, usize, usize)| {
+        let (cost, from, to) = c;
+        heap.push(Reverse((
+            cost.to_bits(),
+            from as u32,
+            to as u32,
+            version[from],
+            version[to],
+        )));
+    };
+    for t in &tris {
+        for k in 0..3 {
+            let (a, b) = (t[k] as usize, t[(k + 1) % 3] as usize);
+            if a < b
+                && let Some(c) = best(&q, &w, a, b)
+            {
+                push(&mut heap, &version, c);
+            }
+        }
+    }
+
+    let neighbours = |vtris: &[Vec<u32>], tris: &[[u32; 3]], v: usize, out: &mut Vec<u32>| {
+        out.clear();
+        for &t in &vtris[v] {
+            for &x in &tris[t as usize] {
+                if x as usize != v {
+                    out.push(x);
+                }
+            }
+        }
+        out.sort_unstable();
+        out.dedup();
+    };
+    let mut nu = Vec::new();
+    let mut nv = Vec::new();
+    let mut removed = Vec::new();
+    let mut touched = vec![false; n];
+    while let Some(Reverse((_, from, to, vf, vt))) = heap.pop() {
+        let (from, to) = (from as usize, to as usize);
+        if !alive[from] || !alive[to] || version[from] != vf || version[to] != vt {
+            continue;
+        }
+        // The edge must still exist and satisfy the link condition.
+        neighbours(&vtris, &tris, from, &mut nv);
+        if nv.binary_search(&(to as u32)).is_err() {
+            continue;
+        }
+        neighbours(&vtris, &tris, to, &mut nu);
+        let common = nv.iter().filter(|x| nu.binary_search(x).is_ok()).count();
+        let shared_tris = vtris[from]
+            .iter()
+            .filter(|&&t| tris[t as usize].contains(&(to as u32)))
+            .count();
+        if common != 2 || shared_tris != 2 {
+            continue;
+        }
+        // Geometry of the triangles that move.
+        let p_to = pos[to];
+        let mut fan = Vec3::ZERO;
+        let mut worst_old = 1.0f32;
+        for &t in &vtris[from] {
+            let [a, b, c] = tris[t as usize].map(|i| pos[i as usize]);
+            fan += (b - a).cross(c - a);
+            worst_old = worst_old.min(quality(a, b, c));
+        }
+        let fan = fan.normalize_or_zero();
+        let min_quality = worst_old.min(0.15);
+        let mut ok = true;
+        for &t in &vtris[from] {
+            let tri = tris[t as usize];
+            if tri.contains(&(to as u32)) {
+                continue;
+            }
+            let old = tri.map(|i| pos[i as usize]);
+            let new = tri.map(|i| if i as usize == from { p_to } else { pos[i as usize] });
+            let n_old = (old[1] - old[0]).cross(old[2] - old[0]);
+            let n_new = (new[1] - new[0]).cross(new[2] - new[0]);
+            let n_new_unit = n_new.normalize_or_zero();
+            if n_new.dot(n_old) <= 0.0
+                || n_new_unit.dot(fan) < std::f32::consts::FRAC_1_SQRT_2
+                || quality(new[0], new[1], new[2]) < min_quality
+                || (0..3).any(|k| new[k].distance_squared(new[(k + 1) % 3]) > max_edge2)
+            {
+                ok = false;
+                break;
+            }
+        }
+        if !ok {
+            continue;
+        }
+        // Collapse.
+        let from_tris = std::mem::take(&mut vtris[from]);
+        for t in from_tris {
+            let tri = &mut tris[t as usize];
+            if tri.contains(&(to as u32)) {
+                tri_alive[t as usize] = false;
+                for &x in tri.iter() {
+                    if x as usize != from {
+                        vtris[x as usize].retain(|&y| y != t);
+                    }
+                }
+            } else {
+                for x in tri.iter_mut() {
+                    if *x as usize == from {
+                        *x = to as u32;
+                    }
+                }
+                vtris[to].push(t);
+            }
+        }
+        let qf = q[from];
+        add(&mut q[to], &qf);
+        w[to] += w[from];
+        alive[from] = false;
+        removed.push(global[from]);
+        touched[to] = true;
+        version[to] += 1;
+        neighbours(&vtris, &tris, to, &mut nu);
+        for &x in &nu {
+            if let Some(c) = best(&q, &w, to, x as usize) {
+                push(&mut heap, &version, c);
+            }
+        }
+    }
+    let out_tris = tris
+        .iter()
+        .zip(&tri_alive)
+        .filter(|(_, a)| **a)
+        .map(|(t, _)| t.map(|v| global[v as usize]))
+        .collect();
+    let merged = (0..n)
+        .filter(|&v| touched[v] && alive[v])
+        .map(|v| (global[v], q[v], w[v]))
+        .collect();
+    RegionOut {
+        tris: out_tris,
+        removed,
+        merged,
+    }
+}
