@@ -6,47 +6,56 @@
 //! - `fast_path_32`: the tracker's [`DepthRenderer`] at 32×32 with branch ids, one core (target
 //!   ≤ 0.15 ms per call).
 //!
-//! The scene is an open tube network with a realistic triangle count (≈ 0.45 M, comparable to
-//! an adult airway mesh), camera in the trachea looking down towards the carina.
+//! The scene is the real adult airway (`anatomy::grow(TreeParams::adult(), 1)` meshed by
+//! `mesh::build` with default parameters, ≈ 0.33 M triangles), with the camera at eight points
+//! along the trachea looking down towards the carina. Building it takes a while (tens of
+//! seconds) before the first measurement.
 //!
 //! Run: `cargo bench -p bronchosim --bench render`.
 
 use std::hint::black_box;
 
+use bronchosim::anatomy::{AirwayTree, TreeParams, grow};
 use bronchosim::camera::Camera;
+use bronchosim::mesh::{MeshParams, build};
 use bronchosim::pose::Pose;
-use bronchosim::raycast::shapes::tube_network;
 use bronchosim::render::{
     Appearance, Channels, CpuRenderer, DepthRenderer, Frame, MucosaTexture, Scene, TextureParams,
 };
 use criterion::{Criterion, criterion_group, criterion_main};
 use glam::Vec3;
 
-fn scene() -> Scene {
-    let mesh = tube_network(9.0, 110.0, 7, 48, 1.0);
+fn scene() -> (Scene, AirwayTree) {
+    let tree = grow(&TreeParams::adult(), 1).expect("the adult preset grows");
+    let mesh = build(&tree, &MeshParams::default()).expect("the adult airway meshes");
     let texture = MucosaTexture::bake(1, &TextureParams::default()).expect("bakes");
-    Scene::new(mesh, Appearance::default(), texture).expect("valid scene")
+    let scene = Scene::new(mesh, Appearance::default(), texture)
+        .expect("valid scene")
+        .with_cartilage_from_tree(&tree);
+    (scene, tree)
 }
 
-/// Poses along the trachea, looking down with a little tilt (a flight's worth of variety).
-fn poses() -> Vec<Pose> {
+/// Eight poses on the trachea's centerline (20–80 % of the way down), looking at the carina
+/// with a little tilt (a flight's worth of variety).
+fn poses(tree: &AirwayTree) -> Vec<Pose> {
+    let trachea = tree.root().expect("a trachea");
+    let points = &trachea.points_mm;
+    let (Some(&top), Some(&carina)) = (points.first(), points.last()) else {
+        panic!("the trachea has a centerline");
+    };
     (0..8)
         .map(|i| {
-            let f = i as f32 / 8.0;
-            let eye = Vec3::new(
-                2.0 * (f * 6.0).sin(),
-                1.5 * (f * 4.0).cos(),
-                -20.0 - 70.0 * f,
-            );
-            let forward = Vec3::new(0.15 * (f * 5.0).cos(), 0.1 * (f * 3.0).sin(), -1.0);
-            Pose::looking(eye, forward, Vec3::Y).expect("valid pose")
+            let f = 0.2 + 0.6 * i as f32 / 7.0;
+            let eye = top.lerp(carina, f);
+            let tilt = Vec3::new(0.1 * (f * 9.0).cos(), 0.08 * (f * 7.0).sin(), 0.0);
+            Pose::looking(eye, (carina - top).normalize() + tilt, Vec3::Y).expect("valid pose")
         })
         .collect()
 }
 
 fn bench_render(c: &mut Criterion) {
-    let scene = scene();
-    let poses = poses();
+    let (scene, tree) = scene();
+    let poses = poses(&tree);
     eprintln!(
         "scene: {} triangles, {} BVH nodes, depth {}",
         scene.mesh.triangle_count(),

@@ -91,7 +91,7 @@ pub struct ClosestPoint {
 /// Traversal stack size: one entry per level is enough (see [`MAX_DEPTH`]).
 const STACK: usize = MAX_DEPTH as usize + 1;
 
-/// Most rays [`Bvh::intersect_packet`] takes at once (a 4×4 pixel tile).
+/// Most rays [`Bvh::intersect_packet`] takes at once (an 8×8 pixel tile).
 pub const PACKET_SIZE: usize = 16;
 
 /// A ray with what the box and triangle tests reuse.

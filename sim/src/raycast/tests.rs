@@ -238,3 +238,40 @@ fn degenerate_rays_miss() {
     assert!((far.t_mm - 10.0).abs() < 1e-5);
     assert!(bvh.intersect_range(o, Vec3::Z, 10.5, 100.0).is_none());
 }
+
+#[test]
+fn packets_match_single_rays() {
+    let mesh = tube_network(9.0, 60.0, 4, 24, 0.5);
+    let bvh = Bvh::new(&mesh).expect("builds");
+    let mut rng = seed::stream(1, "test.raycast.packet", 0);
+    for round in 0..200 {
+        let origin = Vec3::new(
+            rng.random_range(-3.0..3.0),
+            rng.random_range(-3.0..3.0),
+            rng.random_range(-70.0..-5.0),
+        );
+        // Alternate coherent (a narrow cone) and incoherent (any direction) packets.
+        let axis = random_unit(&mut rng);
+        let spread = if round % 2 == 0 { 0.05 } else { 2.0 };
+        let n = 1 + round % PACKET_SIZE;
+        let dirs: Vec<Vec3> = (0..n)
+            .map(|i| {
+                if i == 3 {
+                    Vec3::ZERO // an invalid ray in the middle is skipped, not fatal
+                } else {
+                    (axis + random_unit(&mut rng) * spread).normalize_or_zero()
+                }
+            })
+            .collect();
+        let t_min: Vec<f32> = (0..n).map(|i| if i % 5 == 1 { 2.0 } else { 0.0 }).collect();
+        let t_max: Vec<f32> = (0..n)
+            .map(|i| if i % 4 == 2 { 15.0 } else { 500.0 })
+            .collect();
+        let mut hits = vec![None; n];
+        bvh.intersect_packet(origin, &dirs, &t_min, &t_max, &mut hits);
+        for i in 0..n {
+            let single = bvh.intersect_range(origin, dirs[i], t_min[i], t_max[i]);
+            assert_eq!(hits[i], single, "round {round} ray {i}");
+        }
+    }
+}

@@ -9,7 +9,8 @@ use crate::camera::{Camera, RayTable};
 use crate::pose::Pose;
 use crate::raycast::{Hit, PACKET_SIZE};
 
-/// Pixel rows per parallel work item, and the side of the square ray packets within them.
+/// Pixel rows per parallel work item, and the side of the square ray packets within them
+/// (4×4 measured faster than 2×2 and no slower than 8×8 on the adult airway at 256×256).
 const TILE: usize = 4;
 const _: () = assert!(TILE * TILE == PACKET_SIZE);
 
@@ -32,27 +33,10 @@ impl View {
         }
     }
 
-    /// Casts the ray of one pixel (camera-frame unit direction, `z > 0` when valid) between the
-    /// z clip planes; returns the world direction with the hit.
-    #[inline]
-    fn cast(&self, scene: &Scene, dir_camera: Vec3) -> Option<(Hit, Vec3)> {
-        if dir_camera.z.is_nan() || dir_camera.z <= 0.0 {
-            return None;
-        }
-        let dir_world = self.world_from_camera * dir_camera;
-        let inv_z = 1.0 / dir_camera.z;
-        let hit = scene.bvh.intersect_range(
-            self.origin_mm,
-            dir_world,
-            self.near_mm * inv_z,
-            self.far_mm * inv_z,
-        )?;
-        Some((hit, dir_world))
-    }
-
     /// Casts a block of whole image rows (at most [`TILE`] of them, `width` pixels each) in
     /// `TILE`×`TILE` packets and hands every pixel's result to `emit(index in block, result)`.
-    /// Each pixel's result equals [`View::cast`]'s (the packet traversal finds the same hits).
+    /// Each pixel's result equals a single-ray `Bvh::intersect_range` between the z clip planes
+    /// (the packet traversal finds the same hits, ties included).
     fn cast_block(
         &self,
         scene: &Scene,
@@ -401,7 +385,8 @@ impl DepthRenderer {
             }
             None => {
                 let w = self.camera.width as usize;
-                for (depth_block, dir_block) in depth_mm.chunks_mut(w * TILE).zip(dirs.chunks(w * TILE))
+                for (depth_block, dir_block) in
+                    depth_mm.chunks_mut(w * TILE).zip(dirs.chunks(w * TILE))
                 {
                     view.cast_block(scene, dir_block, w, |i, r| {
                         depth_block[i] = r.map_or(0.0, |(h, _)| h.t_mm * dir_block[i].z);
