@@ -29,6 +29,7 @@
 pub mod airway;
 pub mod anatomy;
 pub mod camera;
+pub mod images;
 pub mod labels;
 pub mod mesh;
 pub mod pose;

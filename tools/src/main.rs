@@ -1,5 +1,65 @@
-//! The `bronchosim` command line.
+//! The `bronchosim` command line: argument parsing, progress bars and exit codes only; the work
+//! happens in the library crates.
 
-fn main() {
-    println!("bronchosim {}", env!("CARGO_PKG_VERSION"));
+mod commands;
+mod exit;
+mod output;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// bronchosim: procedural bronchoscopy simulator, training-set generator and closed-loop
+/// tracker test bench.
+///
+/// Exit codes: 0 success, 1 the job failed, 2 bad input or usage.
+#[derive(Parser)]
+#[command(name = "bronchosim", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Grow a bronchial tree, mesh it, and write airway.json, airway.glb, airway.ply and
+    /// morphometry.json into a folder.
+    ///
+    /// Example: bronchosim grow --seed 7 --out out/p7
+    Grow(commands::grow::GrowArgs),
+    /// Compare an estimated trajectory with the truth: ATE (mean ± std, RMSE), SR-5, SR-10 and
+    /// orientation error, with no alignment (the tracker works in CT coordinates), as
+    /// `evo_ape tum gt.tum est.tum` computes them.
+    ///
+    /// Example: bronchosim eval --gt out/run/gt.tum --est out/run/est.tum
+    Eval(commands::eval::EvalArgs),
+    /// Render one bronchoscope frame of an airway folder from a pose: rgb.png, depth.exr (one
+    /// f32 channel `Z`, camera z in mm), normals.exr, ids.png (16-bit branch ids, 65535 = none),
+    /// labels.json (camera branch and landmarks) and camera.json.
+    ///
+    /// Example: bronchosim render --airway out/p7 --pose "0 -2 60 1 0 0 0" --out out/frame
+    Render(commands::render::RenderArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            let code = if e.use_stderr() { 2 } else { 0 };
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
+    let result = match cli.command {
+        Command::Grow(args) => commands::grow::run(&args),
+        Command::Eval(args) => commands::eval::run(&args),
+        Command::Render(args) => commands::render::run(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {:#}", e.error);
+            e.exit_code()
+        }
+    }
 }
