@@ -6,14 +6,18 @@
 //!    lobe's points go to the segmental bronchus of that lobe whose heading they lie in (the
 //!    angular sector around the lobe's hilum).
 //! 3. Each segmental bronchus then grows distally, breadth first over the whole tree so that
-//!    large airways claim space before small ones. A branch's point set is split by a plane
-//!    through its centroid that contains the branch's axis and is turned by
-//!    `plane_rotation_deg` from the branch's own branching plane (Kitaoka: about 90°). The share
-//!    of points is the flow-dividing ratio r; daughters get Kitaoka's diameters and angles
-//!    (capped by `max_branch_angle_deg`), lean towards their half's centroid, and are
-//!    `length_to_diameter` × diameter long (never past their half's centroid). Growth stops below
-//!    `min_diameter_mm`, below `min_volume_mm3` of supplied volume, at `max_generation`, or when
-//!    a daughter would pierce another airway or leave the lungs even when shortened to half.
+//!    large airways claim space before small ones. A branch's branching plane is its own plane
+//!    turned by `plane_rotation_deg` about its axis (Kitaoka: about 90°). Its points are split
+//!    by the plane perpendicular to that one through the branch's axis (Kitaoka: an off-centre
+//!    branch divides its region unevenly); where that would leave a daughter under 30 % of the
+//!    flow, the splitting plane moves towards the points' centroid (Tawhai) until it does not.
+//!    The share of points is the flow-dividing ratio r; daughters get Kitaoka's diameters and
+//!    angles (capped by `max_branch_angle_deg`), lean to their side steered towards their own
+//!    points' centroid, and are `length_to_diameter` × diameter long (never past that centroid).
+//! 4. A daughter that would pierce another airway or leave the lungs is shortened (to ¾, then
+//!    ½), then aimed straight at its points, then the branching plane is turned (±30°, ±60°,
+//!    90°); a branch whose daughters cannot all be placed stays terminal. Growth also stops
+//!    below `min_diameter_mm`, below `min_volume_mm3` of supplied volume and at `max_generation`.
 //!
 //! Daughters of a named segmental bronchus are its subsegments `<name>a`, `<name>b` (and `c`),
 //! lettered by decreasing share of flow; deeper branches are unnamed.
