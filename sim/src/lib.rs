@@ -29,6 +29,7 @@
 pub mod airway;
 pub mod anatomy;
 pub mod camera;
+pub mod labels;
 pub mod mesh;
 pub mod pose;
 pub mod raycast;
