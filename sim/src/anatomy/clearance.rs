@@ -10,6 +10,11 @@ use glam::Vec3;
 
 use super::BranchId;
 
+/// Least distance between two lumens, as a fraction of the thinner one's radius: room for two
+/// airway walls (each about a tenth to a fifth of the diameter thick), and enough that a smooth
+/// union of the lumen surfaces at a nearby carina does not bridge them into a loop.
+pub const WALL_GAP: f32 = 0.5;
+
 /// A centerline segment swept by a sphere.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Capsule {
@@ -73,9 +78,11 @@ impl ClearanceGrid {
     }
 
     /// Whether the capsule `a`–`b` of `radius_mm` stays clear of every stored capsule whose
-    /// branch is not in `ignore`: the lumens may not touch.
+    /// branch is not in `ignore`: the lumens keep [`WALL_GAP`] × the thinner radius apart.
     pub fn is_clear(&self, a: Vec3, b: Vec3, radius_mm: f32, ignore: &[BranchId]) -> bool {
-        let (lo, hi) = self.cell_range(a, b, radius_mm);
+        // The gap is at most WALL_GAP × this capsule's radius, so widening the query by it finds
+        // every capsule that could be too close.
+        let (lo, hi) = self.cell_range(a, b, radius_mm * (1.0 + WALL_GAP));
         for x in lo[0]..=hi[0] {
             for y in lo[1]..=hi[1] {
                 for z in lo[2]..=hi[2] {
@@ -89,7 +96,8 @@ impl ClearanceGrid {
                         if ignore.contains(&c.branch) {
                             continue;
                         }
-                        if segment_distance(a, b, c.a, c.b) < radius_mm + c.radius_mm {
+                        let gap = WALL_GAP * radius_mm.min(c.radius_mm);
+                        if segment_distance(a, b, c.a, c.b) < radius_mm + c.radius_mm + gap {
                             return false;
                         }
                     }
@@ -176,10 +184,12 @@ mod tests {
     fn grid_finds_touching_branches_and_ignores_listed_ones() {
         let mut grid = ClearanceGrid::new(5.0);
         grid.insert_branch(0, &[Vec3::ZERO, Vec3::new(0.0, 0.0, 20.0)], &[2.0, 2.0]);
-        // A branch 3 mm away with radius 0.5 is clear; with radius 1.5 it touches.
+        // A branch 3 mm away with radius 0.5 is clear (2 + 0.5 + 0.25 < 3); with radius 0.8 the
+        // lumens do not touch but leave too thin a wall (2 + 0.8 + 0.4 > 3); with 1.5 they touch.
         let a = Vec3::new(3.0, -5.0, 10.0);
         let b = Vec3::new(3.0, 5.0, 10.0);
         assert!(grid.is_clear(a, b, 0.5, &[]));
+        assert!(!grid.is_clear(a, b, 0.8, &[]));
         assert!(!grid.is_clear(a, b, 1.5, &[]));
         assert!(grid.is_clear(a, b, 1.5, &[0]));
         // Far away: no cell in common at all.

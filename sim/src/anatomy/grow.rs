@@ -14,7 +14,8 @@
 //!    The share of points is the flow-dividing ratio r; daughters get Kitaoka's diameters and
 //!    angles (capped by `max_branch_angle_deg`), lean to their side steered towards their own
 //!    points' centroid, and are `length_to_diameter` × diameter long (never past that centroid).
-//! 4. A daughter that would pierce another airway or leave the lungs is shortened (to ¾, then
+//! 4. A daughter that would come closer to another airway than a wall's gap (half the thinner
+//!    radius, [`WALL_GAP`](super::clearance::WALL_GAP)) or leave the lungs is shortened (to ¾, then
 //!    ½), then aimed straight at its points, then the branching plane is turned (±30°, ±60°,
 //!    90°); a branch whose daughters cannot all be placed stays terminal. Growth also stops
 //!    below `min_diameter_mm`, below `min_volume_mm3` of supplied volume and at `max_generation`.
@@ -618,7 +619,7 @@ mod tests {
     use std::sync::OnceLock;
 
     use super::*;
-    use crate::anatomy::clearance::segment_distance;
+    use crate::anatomy::clearance::{WALL_GAP, segment_distance};
     use crate::anatomy::template::NAMES;
     use crate::anatomy::{Morphometry, morphometry_pooled};
 
@@ -945,9 +946,10 @@ mod tests {
 
     #[test]
     fn distal_branches_keep_clear_of_other_airways_and_inside_the_lungs() {
-        // What growth promises: a distal branch (below a segmental bronchus) touches no airway
-        // other than its parent, siblings and children beyond the stretch that starts inside
-        // its parent's lumen, and it stays in the lungs once it has entered them.
+        // What growth promises: a distal branch (below a segmental bronchus) keeps a wall's gap
+        // from every airway placed before it except its parent, beyond the stretch that starts
+        // inside its parent's lumen; siblings, placed together, are exempt from each other. And
+        // once inside the lungs it stays there.
         let tree = &adults()[0];
         let hosts = Hosts::new(&tree.params, tree.seed);
         let distal: Vec<&Branch> = tree
@@ -968,38 +970,38 @@ mod tests {
                     );
                 }
             }
-            let skip = parent.mean_radius_mm() * 1.2 * 1.001;
-            let radius = b.radii_mm.iter().copied().fold(0.0, f32::max);
-            for o in &tree.branches {
-                let related = o.id == b.id
-                    || Some(o.id) == b.parent
-                    || o.parent == Some(b.id)
-                    || o.parent == b.parent;
-                if related {
+            // The pieces growth checked: the first 1.2 parent radii are cut off.
+            let skip = parent.mean_radius_mm() * 1.2;
+            let pieces: Vec<(Vec3, Vec3)> = b
+                .points_mm
+                .windows(2)
+                .filter(|w| w[1].distance(start) > skip * 1.001)
+                .map(|w| {
+                    let (da, db) = (w[0].distance(start), w[1].distance(start));
+                    let t = if da < skip {
+                        (skip - da) / (db - da).max(1e-6)
+                    } else {
+                        0.0
+                    };
+                    (w[0] + (w[1] - w[0]) * t.min(1.0), w[1])
+                })
+                .collect();
+            let radius = b.mean_radius_mm() * (1.0 + centerline::TAPER * 0.5);
+            // Branches are stored in the order they were placed.
+            for o in &tree.branches[..b.id as usize] {
+                if Some(o.id) == b.parent || o.parent == b.parent {
                     continue;
                 }
-                let o_radius = o.radii_mm.iter().copied().fold(0.0, f32::max);
-                for w in b.points_mm.windows(2) {
-                    if w[1].distance(start) <= skip * 1.01 {
-                        continue;
-                    }
-                    for v in o.points_mm.windows(2) {
-                        // Only pieces placed after the check began: cut the near-start part.
-                        let a = if w[0].distance(start) < skip {
-                            let t = (skip - w[0].distance(start))
-                                / (w[1].distance(start) - w[0].distance(start)).max(1e-6);
-                            w[0] + (w[1] - w[0]) * t.min(1.0)
-                        } else {
-                            w[0]
-                        };
-                        let d = segment_distance(a, w[1], v[0], v[1]);
+                for (j, v) in o.points_mm.windows(2).enumerate() {
+                    let o_radius = o.radii_mm[j].max(o.radii_mm[j + 1]);
+                    let needed = radius + o_radius + WALL_GAP * radius.min(o_radius);
+                    for (a, c) in &pieces {
+                        let d = segment_distance(*a, *c, v[0], v[1]);
                         assert!(
-                            d >= 0.98 * (radius + o_radius) || d >= radius + o_radius - 0.05,
-                            "branch {} pierces branch {} ({d} < {} + {})",
+                            d >= needed - 1e-3,
+                            "branch {} comes within {d} mm of branch {} (needs {needed})",
                             b.id,
                             o.id,
-                            radius,
-                            o_radius
                         );
                     }
                 }
