@@ -13,6 +13,6 @@
 
 pub mod airway;
 pub mod anatomy;
-pub mod seed;
 pub mod mesh;
 pub mod pose;
+pub mod seed;

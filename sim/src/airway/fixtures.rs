@@ -69,7 +69,11 @@ pub(crate) fn small_tree() -> AirwayTree {
                 1,
                 1,
                 None,
-                vec![carina, Vec3::new(-12.0, 2.0, -10.0), Vec3::new(-25.0, 4.0, -20.0)],
+                vec![
+                    carina,
+                    Vec3::new(-12.0, 2.0, -10.0),
+                    Vec3::new(-25.0, 4.0, -20.0),
+                ],
                 vec![7.0, 6.6, 6.2],
             ),
             branch(
@@ -118,7 +122,10 @@ pub(crate) fn random_tree(seed: u64, count: usize) -> AirwayTree {
     for id in 0..count {
         let parent = (id > 0).then(|| rng.random_range(0..id));
         let start = parent.map_or(Vec3::new(0.0, 0.0, 100.0), |p| {
-            *branches[p].points_mm.last().expect("every branch has points")
+            *branches[p]
+                .points_mm
+                .last()
+                .expect("every branch has points")
         });
         let n = rng.random_range(2..=8);
         let mut points = vec![start];
@@ -201,7 +208,13 @@ pub(crate) fn capped_tube(
         for s in 0..sides {
             let a = TAU * s as f32 / sides as f32;
             let radial = u * a.cos() + v * a.sin();
-            push(&mut mesh, start + axis * (length * f) + radial * radius_mm, radial, length * f, a);
+            push(
+                &mut mesh,
+                start + axis * (length * f) + radial * radius_mm,
+                radial,
+                length * f,
+                a,
+            );
         }
     }
     for r in 0..rings {

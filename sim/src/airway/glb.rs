@@ -180,7 +180,12 @@ fn bounds(points: impl Iterator<Item = [f32; 3]>) -> ([f32; 3], [f32; 3]) {
     )
 }
 
-fn material(root: &mut json::Root, name: &str, rgba: [f32; 4], double_sided: bool) -> json::Index<json::Material> {
+fn material(
+    root: &mut json::Root,
+    name: &str,
+    rgba: [f32; 4],
+    double_sided: bool,
+) -> json::Index<json::Material> {
     root.push(json::Material {
         name: Some(name.to_owned()),
         double_sided,
@@ -263,7 +268,13 @@ pub fn encode(airway: &Airway) -> Result<Vec<u8>, AirwayError> {
         let positions_m: Vec<[f32; 3]> = mesh.positions_mm.iter().map(|&p| metres(p)).collect();
         let start = bin.bytes.len();
         positions_m.iter().flatten().for_each(|&c| bin.push_f32(c));
-        let view = bin.view(&mut root, start, "lumen positions", Some(12), json::buffer::Target::ArrayBuffer);
+        let view = bin.view(
+            &mut root,
+            start,
+            "lumen positions",
+            Some(12),
+            json::buffer::Target::ArrayBuffer,
+        );
         let position = accessor(
             &mut root,
             AccessorSpec {
@@ -285,7 +296,13 @@ pub fn encode(airway: &Airway) -> Result<Vec<u8>, AirwayError> {
                 bin.push_f32((f64::from(c) / len) as f32);
             }
         }
-        let view = bin.view(&mut root, start, "lumen normals", Some(12), json::buffer::Target::ArrayBuffer);
+        let view = bin.view(
+            &mut root,
+            start,
+            "lumen normals",
+            Some(12),
+            json::buffer::Target::ArrayBuffer,
+        );
         let normal = accessor(
             &mut root,
             AccessorSpec {
@@ -301,7 +318,13 @@ pub fn encode(airway: &Airway) -> Result<Vec<u8>, AirwayError> {
         let start = bin.bytes.len();
         // Exact: ids were checked to be below 2^24.
         mesh.branch_ids.iter().for_each(|&b| bin.push_f32(b as f32));
-        let view = bin.view(&mut root, start, "lumen branch ids", Some(4), json::buffer::Target::ArrayBuffer);
+        let view = bin.view(
+            &mut root,
+            start,
+            "lumen branch ids",
+            Some(4),
+            json::buffer::Target::ArrayBuffer,
+        );
         let branch = accessor(
             &mut root,
             AccessorSpec {
@@ -315,8 +338,17 @@ pub fn encode(airway: &Airway) -> Result<Vec<u8>, AirwayError> {
             },
         );
         let start = bin.bytes.len();
-        mesh.triangles.iter().flatten().for_each(|&i| bin.push_u32(i));
-        let view = bin.view(&mut root, start, "lumen indices", None, json::buffer::Target::ElementArrayBuffer);
+        mesh.triangles
+            .iter()
+            .flatten()
+            .for_each(|&i| bin.push_u32(i));
+        let view = bin.view(
+            &mut root,
+            start,
+            "lumen indices",
+            None,
+            json::buffer::Target::ElementArrayBuffer,
+        );
         let indices = accessor(
             &mut root,
             AccessorSpec {
@@ -356,9 +388,18 @@ pub fn encode(airway: &Airway) -> Result<Vec<u8>, AirwayError> {
     let mut point_offsets = Vec::with_capacity(tree.branches.len());
     for b in &tree.branches {
         point_offsets.push(bin.bytes.len() - points_start);
-        b.points_mm.iter().flat_map(|&p| metres(p)).for_each(|c| bin.push_f32(c));
+        b.points_mm
+            .iter()
+            .flat_map(|&p| metres(p))
+            .for_each(|c| bin.push_f32(c));
     }
-    let points_view = bin.view(&mut root, points_start, "centerline positions", Some(12), json::buffer::Target::ArrayBuffer);
+    let points_view = bin.view(
+        &mut root,
+        points_start,
+        "centerline positions",
+        Some(12),
+        json::buffer::Target::ArrayBuffer,
+    );
     let index_start = bin.bytes.len();
     let mut index_offsets = Vec::with_capacity(tree.branches.len());
     for b in &tree.branches {
@@ -368,13 +409,16 @@ pub fn encode(airway: &Airway) -> Result<Vec<u8>, AirwayError> {
             bin.push_u32(k);
         }
     }
-    let index_view = bin.view(&mut root, index_start, "centerline indices", None, json::buffer::Target::ElementArrayBuffer);
+    let index_view = bin.view(
+        &mut root,
+        index_start,
+        "centerline indices",
+        None,
+        json::buffer::Target::ElementArrayBuffer,
+    );
     let mut centerline_nodes = Vec::with_capacity(tree.branches.len());
     for (i, b) in tree.branches.iter().enumerate() {
-        let label = b
-            .name
-            .clone()
-            .unwrap_or_else(|| format!("branch {}", b.id));
+        let label = b.name.clone().unwrap_or_else(|| format!("branch {}", b.id));
         let position = accessor(
             &mut root,
             AccessorSpec {
@@ -461,7 +505,13 @@ fn container(mut json_bytes: Vec<u8>, mut bin: Vec<u8>) -> Result<Vec<u8>, Airwa
         });
     }
     let mut out = Vec::with_capacity(total);
-    for word in [GLB_MAGIC, GLB_VERSION, total as u32, json_bytes.len() as u32, CHUNK_JSON] {
+    for word in [
+        GLB_MAGIC,
+        GLB_VERSION,
+        total as u32,
+        json_bytes.len() as u32,
+        CHUNK_JSON,
+    ] {
         out.extend_from_slice(&word.to_le_bytes());
     }
     out.extend_from_slice(&json_bytes);
@@ -528,23 +578,43 @@ mod tests {
         assert_eq!(root.name(), Some("airway"));
         let m = root.transform().matrix();
         // Columns: LPS x → X, LPS y → −Z, LPS z → Y.
-        assert_eq!(m, [[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]]);
+        assert_eq!(
+            m,
+            [
+                [1.0, 0.0, 0.0, 0.0],
+                [0.0, 0.0, -1.0, 0.0],
+                [0.0, 1.0, 0.0, 0.0],
+                [0.0, 0.0, 0.0, 1.0]
+            ]
+        );
         let gltf_from_lps = glam::Mat4::from_cols_array(&GLTF_FROM_LPS);
-        assert_eq!(gltf_from_lps.transform_vector3(Vec3::new(1.0, 2.0, 3.0)), Vec3::new(1.0, 3.0, -2.0));
+        assert_eq!(
+            gltf_from_lps.transform_vector3(Vec3::new(1.0, 2.0, 3.0)),
+            Vec3::new(1.0, 3.0, -2.0)
+        );
         assert_eq!(gltf_from_lps.determinant(), 1.0);
 
         let tree_extras = extras_json(root.extras());
         assert_eq!(tree_extras["schema"], SCHEMA);
         assert_eq!(tree_extras["seed"], 42);
-        assert_eq!(tree_extras["branches"].as_array().map(Vec::len), Some(tree.branches.len()));
+        assert_eq!(
+            tree_extras["branches"].as_array().map(Vec::len),
+            Some(tree.branches.len())
+        );
         assert_eq!(tree_extras["branches"][3]["name"], "LUL");
         assert_eq!(tree_extras["branches"][3]["parent"], 2);
         assert_eq!(tree_extras["branches"][3]["generation"], 2);
         assert_eq!(tree_extras["branches"][3]["lobe"], "LUL");
-        assert_eq!(tree_extras["branches"][0]["parent"], serde_json::Value::Null);
+        assert_eq!(
+            tree_extras["branches"][0]["parent"],
+            serde_json::Value::Null
+        );
 
         let children: Vec<_> = root.children().collect();
-        assert_eq!(children.iter().map(|c| c.name()).collect::<Vec<_>>(), [Some("lumen"), Some("centerlines")]);
+        assert_eq!(
+            children.iter().map(|c| c.name()).collect::<Vec<_>>(),
+            [Some("lumen"), Some("centerlines")]
+        );
 
         // The lumen.
         let lumen = children[0].mesh().expect("lumen mesh");
@@ -561,7 +631,11 @@ mod tests {
         let position = prim.get(&reader::Semantic::Positions).expect("POSITION");
         let (lo, hi) = bounds(positions.iter().copied());
         let as_f32 = |v: serde_json::Value| -> Vec<f32> {
-            v.as_array().expect("array").iter().map(|x| x.as_f64().expect("number") as f32).collect()
+            v.as_array()
+                .expect("array")
+                .iter()
+                .map(|x| x.as_f64().expect("number") as f32)
+                .collect()
         };
         assert_eq!(as_f32(position.min().expect("min")), lo);
         assert_eq!(as_f32(position.max().expect("max")), hi);
@@ -569,7 +643,10 @@ mod tests {
             assert!((Vec3::from_array(n).length() - 1.0).abs() < 1e-6);
         }
         let indices: Vec<u32> = r.read_indices().expect("indices").into_u32().collect();
-        assert_eq!(indices, mesh.triangles.iter().flatten().copied().collect::<Vec<_>>());
+        assert_eq!(
+            indices,
+            mesh.triangles.iter().flatten().copied().collect::<Vec<_>>()
+        );
         let branch = prim
             .get(&reader::Semantic::Extras("BRANCH".to_owned()))
             .expect("_BRANCH attribute");
@@ -577,7 +654,10 @@ mod tests {
         assert_eq!(branch.data_type(), reader::accessor::DataType::F32);
         let view = branch.view().expect("view");
         let raw = &buffers[0][view.offset() + branch.offset()..][..4 * branch.count()];
-        let ids: Vec<u32> = raw.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as u32).collect();
+        let ids: Vec<u32> = raw
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as u32)
+            .collect();
         assert_eq!(ids, mesh.branch_ids);
 
         // Centerlines: one named node and LINES primitive per branch.
@@ -587,17 +667,30 @@ mod tests {
             let expected = b.name.clone().unwrap_or_else(|| format!("branch {}", b.id));
             assert_eq!(node.name(), Some(expected.as_str()));
             assert_eq!(extras_json(node.extras())["id"], b.id);
-            let prim = node.mesh().expect("mesh").primitives().next().expect("primitive");
+            let prim = node
+                .mesh()
+                .expect("mesh")
+                .primitives()
+                .next()
+                .expect("primitive");
             assert_eq!(prim.mode(), reader::mesh::Mode::Lines);
             let r = prim.reader(data);
-            let points: Vec<Vec3> = r.read_positions().expect("positions").map(|p| Vec3::from_array(p) * 1000.0).collect();
+            let points: Vec<Vec3> = r
+                .read_positions()
+                .expect("positions")
+                .map(|p| Vec3::from_array(p) * 1000.0)
+                .collect();
             assert_eq!(points.len(), b.points_mm.len());
             for (p, q) in points.iter().zip(&b.points_mm) {
                 assert!(p.distance(*q) < 1e-4);
             }
             let idx: Vec<u32> = r.read_indices().expect("indices").into_u32().collect();
             assert_eq!(idx.len(), 2 * (b.points_mm.len() - 1));
-            assert!(idx.chunks(2).enumerate().all(|(k, pair)| pair == [k as u32, k as u32 + 1]));
+            assert!(
+                idx.chunks(2)
+                    .enumerate()
+                    .all(|(k, pair)| pair == [k as u32, k as u32 + 1])
+            );
         }
 
         // Buffer views: aligned, strides on vertex data only, targets set.
@@ -616,7 +709,10 @@ mod tests {
             assert_eq!(accessor.offset() % 4, 0);
             let view = accessor.view().expect("view");
             let stride = view.stride().unwrap_or(accessor.size());
-            assert!(accessor.offset() + stride * (accessor.count() - 1) + accessor.size() <= view.length());
+            assert!(
+                accessor.offset() + stride * (accessor.count() - 1) + accessor.size()
+                    <= view.length()
+            );
         }
     }
 
@@ -625,8 +721,14 @@ mod tests {
         let airway = Airway::new(small_tree(), crate::mesh::TriMesh::default()).expect("valid");
         let bytes = encode(&airway).expect("encode");
         let (doc, _, _) = reader::import_slice(&bytes).expect("gltf reads it");
-        let root = doc.default_scene().and_then(|s| s.nodes().next()).expect("root");
-        assert_eq!(root.children().map(|c| c.name()).collect::<Vec<_>>(), [Some("centerlines")]);
+        let root = doc
+            .default_scene()
+            .and_then(|s| s.nodes().next())
+            .expect("root");
+        assert_eq!(
+            root.children().map(|c| c.name()).collect::<Vec<_>>(),
+            [Some("centerlines")]
+        );
     }
 
     /// Runs the Khronos glTF validator (npm `gltf-validator`) through `tools/gltf-validate.mjs`
@@ -644,16 +746,23 @@ mod tests {
         };
         let package = std::path::Path::new(&dir).join("node_modules/gltf-validator");
         if !package.is_dir() {
-            return skip(&format!("no gltf-validator package under {}", package.display()));
+            return skip(&format!(
+                "no gltf-validator package under {}",
+                package.display()
+            ));
         }
         if Command::new("node").arg("--version").output().is_err() {
             return skip("`node` is not on PATH");
         }
-        let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tools/gltf-validate.mjs");
+        let script =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tools/gltf-validate.mjs");
         let out = tempfile::tempdir().expect("temp dir");
         for (label, airway) in [
             ("tubes", small_airway()),
-            ("no mesh", Airway::new(small_tree(), crate::mesh::TriMesh::default()).expect("valid")),
+            (
+                "no mesh",
+                Airway::new(small_tree(), crate::mesh::TriMesh::default()).expect("valid"),
+            ),
         ] {
             let file = out.path().join("airway.glb");
             std::fs::write(&file, encode(&airway).expect("encode")).expect("write");
@@ -670,7 +779,10 @@ mod tests {
                 "{label}: validator found errors:\n{report}\n{}",
                 String::from_utf8_lossy(&result.stderr)
             );
-            assert!(report.contains(": 0 errors, 0 warnings"), "{label}: {report}");
+            assert!(
+                report.contains(": 0 errors, 0 warnings"),
+                "{label}: {report}"
+            );
         }
     }
 }

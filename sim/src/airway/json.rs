@@ -133,7 +133,11 @@ pub fn encode(tree: &AirwayTree) -> Vec<u8> {
 /// The JSON error for a field path and a parser error.
 fn json_error(field: String, err: &serde_json::Error, path: &Path) -> AirwayError {
     AirwayError::Json {
-        field: if field.is_empty() { ".".to_owned() } else { field },
+        field: if field.is_empty() {
+            ".".to_owned()
+        } else {
+            field
+        },
         message: err.to_string(),
         path: path.to_path_buf(),
     }
@@ -247,20 +251,39 @@ mod tests {
     fn layout_has_fixed_key_order_and_one_branch_per_line() {
         let text = String::from_utf8(encode(&small_tree())).expect("utf-8");
         let first: Vec<&str> = text.lines().take(4).collect();
-        assert_eq!(first[..3], ["{", "  \"schema\": \"bronchosim.airway/1\",", "  \"seed\": 42,"]);
+        assert_eq!(
+            first[..3],
+            [
+                "{",
+                "  \"schema\": \"bronchosim.airway/1\",",
+                "  \"seed\": 42,"
+            ]
+        );
         assert_eq!(first[3], "  \"params\": {");
         let line = text
             .lines()
             .find(|l| l.contains("\"id\":3"))
             .expect("branch 3 line");
         let keys = [
-            "\"id\"", "\"name\"", "\"parent\"", "\"children\"", "\"generation\"",
-            "\"horsfield_order\"", "\"lobe\"", "\"points_mm\"", "\"radii_mm\"",
+            "\"id\"",
+            "\"name\"",
+            "\"parent\"",
+            "\"children\"",
+            "\"generation\"",
+            "\"horsfield_order\"",
+            "\"lobe\"",
+            "\"points_mm\"",
+            "\"radii_mm\"",
         ];
         let positions: Vec<usize> = keys.iter().map(|k| line.find(k).expect(k)).collect();
         assert!(positions.windows(2).all(|w| w[0] < w[1]), "{line}");
-        assert!(line.contains("\"name\":\"LUL\",\"parent\":2,\"children\":[]"), "{line}");
-        assert!(line.contains("\"lobe\":\"LUL\",\"points_mm\":[[40.0,5.0,-30.0],[52.0,0.0,-10.0]]"));
+        assert!(
+            line.contains("\"name\":\"LUL\",\"parent\":2,\"children\":[]"),
+            "{line}"
+        );
+        assert!(
+            line.contains("\"lobe\":\"LUL\",\"points_mm\":[[40.0,5.0,-30.0],[52.0,0.0,-10.0]]")
+        );
         // The unnamed lobe-less trachea-level fields are null.
         assert!(text.contains("{\"id\":0,\"name\":\"Trachea\",\"parent\":null,"));
         let value: serde_json::Value = serde_json::from_str(&text).expect("valid JSON");
@@ -287,14 +310,25 @@ mod tests {
     fn type_errors_name_the_json_path() {
         let text = String::from_utf8(encode(&small_tree())).expect("utf-8");
         let cases = [
-            ("\"radii_mm\":[4.5,4.2]", "\"radii_mm\":[4.5,\"x\"]", "branches[3].radii_mm[1]"),
+            (
+                "\"radii_mm\":[4.5,4.2]",
+                "\"radii_mm\":[4.5,\"x\"]",
+                "branches[3].radii_mm[1]",
+            ),
             ("\"lobe\":\"LUL\"", "\"lobe\":\"XYZ\"", "branches[3].lobe"),
             ("[52.0,0.0,-10.0]", "[52.0,0.0]", "branches[3].points_mm[1]"),
-            ("\"generation\":2,\"horsfield_order\":1,\"lobe\":\"LUL\"",
-             "\"generation\":-2,\"horsfield_order\":1,\"lobe\":\"LUL\"", "branches[3].generation"),
+            (
+                "\"generation\":2,\"horsfield_order\":1,\"lobe\":\"LUL\"",
+                "\"generation\":-2,\"horsfield_order\":1,\"lobe\":\"LUL\"",
+                "branches[3].generation",
+            ),
             ("\"seed\": 42", "\"seed\": \"42\"", "seed"),
             ("\"id\":3,", "\"id\":3,\"colour\":1,", "branches[3].colour"),
-            ("[52.0,0.0,-10.0]", "[52.0,0.0,1e39]", "branches[3].points_mm[1][2]"),
+            (
+                "[52.0,0.0,-10.0]",
+                "[52.0,0.0,1e39]",
+                "branches[3].points_mm[1][2]",
+            ),
         ];
         for (from, to, field) in cases {
             assert!(text.contains(from), "fixture text lacks {from}");
@@ -315,15 +349,29 @@ mod tests {
         let text = String::from_utf8(encode(&small_tree())).expect("utf-8");
         let cases = [
             ("\"id\":3,", "\"id\":5,", "branches[3].id"),
-            ("\"children\":[3,4]", "\"children\":[4,3,3]", "branches[2].children[2]"),
-            ("\"radii_mm\":[4.5,4.2]", "\"radii_mm\":[4.5]", "branches[3].radii_mm"),
-            ("\"radii_mm\":[4.5,4.2]", "\"radii_mm\":[4.5,0.0]", "branches[3].radii_mm[1]"),
+            (
+                "\"children\":[3,4]",
+                "\"children\":[4,3,3]",
+                "branches[2].children[2]",
+            ),
+            (
+                "\"radii_mm\":[4.5,4.2]",
+                "\"radii_mm\":[4.5]",
+                "branches[3].radii_mm",
+            ),
+            (
+                "\"radii_mm\":[4.5,4.2]",
+                "\"radii_mm\":[4.5,0.0]",
+                "branches[3].radii_mm[1]",
+            ),
         ];
         for (from, to, field) in cases {
             assert!(text.contains(from), "fixture text lacks {from}");
             let bad = text.replacen(from, to, 1);
             match decode_str(&bad) {
-                Err(AirwayError::InvalidField { field: f, path: p, .. }) => {
+                Err(AirwayError::InvalidField {
+                    field: f, path: p, ..
+                }) => {
                     assert_eq!(f, field, "{to}");
                     assert_eq!(p, path());
                 }

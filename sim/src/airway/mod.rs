@@ -290,7 +290,8 @@ impl Airway {
         let ply_path = dir.join(ply::FILE_NAME);
         let tree = json::decode(&read_file(&json_path)?, &json_path)?;
         let mesh = ply::decode(&read_file(&ply_path)?, &ply_path)?;
-        validate::mesh(&mesh, tree.branches.len()).map_err(|issue| issue.into_file_error(&ply_path))?;
+        validate::mesh(&mesh, tree.branches.len())
+            .map_err(|issue| issue.into_file_error(&ply_path))?;
         Self::new(tree, mesh)
     }
 }

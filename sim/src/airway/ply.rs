@@ -262,7 +262,9 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<(Vec<Element>, usize), Airw
                     )));
                 }
                 let Some(element) = elements.last_mut() else {
-                    return Err(err(format!("header line {line_no}: property before any element")));
+                    return Err(err(format!(
+                        "header line {line_no}: property before any element"
+                    )));
                 };
                 element.properties.push(Property {
                     name: (*name).to_owned(),
@@ -276,7 +278,9 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<(Vec<Element>, usize), Airw
                     )));
                 };
                 let Some(element) = elements.last_mut() else {
-                    return Err(err(format!("header line {line_no}: property before any element")));
+                    return Err(err(format!(
+                        "header line {line_no}: property before any element"
+                    )));
                 };
                 element.properties.push(Property {
                     name: (*name).to_owned(),
@@ -332,7 +336,9 @@ pub fn decode(bytes: &[u8], path: &Path) -> Result<TriMesh, AirwayError> {
             return Err(err(format!("element vertex has no property `{name}`")));
         };
         if !matches!(element.properties[i].kind, Kind::Scalar(_)) {
-            return Err(err(format!("vertex property `{name}` is a list; a number is needed")));
+            return Err(err(format!(
+                "vertex property `{name}` is a list; a number is needed"
+            )));
         }
         *slot = i;
     }
@@ -341,10 +347,14 @@ pub fn decode(bytes: &[u8], path: &Path) -> Result<TriMesh, AirwayError> {
         .property("vertex_indices")
         .or_else(|| faces.property("vertex_index"))
     else {
-        return Err(err("element face has no list property `vertex_indices`".to_owned()));
+        return Err(err(
+            "element face has no list property `vertex_indices`".to_owned()
+        ));
     };
     if !matches!(faces.properties[index_property].kind, Kind::List { .. }) {
-        return Err(err("face property `vertex_indices` is not a list".to_owned()));
+        return Err(err(
+            "face property `vertex_indices` is not a list".to_owned()
+        ));
     }
 
     let mut cursor = Cursor {
@@ -404,7 +414,9 @@ pub fn decode(bytes: &[u8], path: &Path) -> Result<TriMesh, AirwayError> {
                             list.clear();
                         }
                         for _ in 0..n as usize {
-                            let v = cursor.scalar(ty).ok_or_else(|| ends_early(&property.name))?;
+                            let v = cursor
+                                .scalar(ty)
+                                .ok_or_else(|| ends_early(&property.name))?;
                             if keep {
                                 list.push(v);
                             }
@@ -553,16 +565,43 @@ mod tests {
         };
         let cases: Vec<(Vec<u8>, &str)> = vec![
             (b"solid ascii stl".to_vec(), "end_header"),
-            (b"plx\nformat binary_little_endian 1.0\nend_header\n".to_vec(), "first line"),
-            (text_header("binary_little_endian", "ascii"), "format `ascii 1.0`"),
-            (text_header("binary_little_endian", "binary_big_endian"), "format"),
-            (text_header("property float nz", "property float nq"), "`nz`"),
-            (text_header("property uint branch", "property quad branch"), "unknown type `quad`"),
-            (text_header("element face", "element facet"), "no `element face`"),
-            (text_header("element vertex ", "element vertex 9"), "truncated or the header"),
-            (text_header("element vertex ", "element vertex x"), "is not a number"),
+            (
+                b"plx\nformat binary_little_endian 1.0\nend_header\n".to_vec(),
+                "first line",
+            ),
+            (
+                text_header("binary_little_endian", "ascii"),
+                "format `ascii 1.0`",
+            ),
+            (
+                text_header("binary_little_endian", "binary_big_endian"),
+                "format",
+            ),
+            (
+                text_header("property float nz", "property float nq"),
+                "`nz`",
+            ),
+            (
+                text_header("property uint branch", "property quad branch"),
+                "unknown type `quad`",
+            ),
+            (
+                text_header("element face", "element facet"),
+                "no `element face`",
+            ),
+            (
+                text_header("element vertex ", "element vertex 9"),
+                "truncated or the header",
+            ),
+            (
+                text_header("element vertex ", "element vertex x"),
+                "is not a number",
+            ),
             (good[..good.len() - 5].to_vec(), "ends early, in face"),
-            ([good.as_slice(), &[0, 0]].concat(), "bytes follow the last element"),
+            (
+                [good.as_slice(), &[0, 0]].concat(),
+                "bytes follow the last element",
+            ),
         ];
         for (bytes, expected) in cases {
             let d = detail(decode(&bytes, &path()));
@@ -573,6 +612,9 @@ mod tests {
         let first_face = good.len() - 13 * mesh.triangle_count();
         quad[first_face] = 4;
         let d = detail(decode(&quad, &path()));
-        assert!(d.contains("face[0].vertex_indices") && d.contains("4 vertices"), "{d}");
+        assert!(
+            d.contains("face[0].vertex_indices") && d.contains("4 vertices"),
+            "{d}"
+        );
     }
 }

@@ -133,17 +133,24 @@ impl CenterlineIndex {
         let mut infos = Vec::new();
         for b in &tree.branches {
             let mut along_mm = 0.0_f32;
-            for (k, (w, r)) in b.points_mm.windows(2).zip(b.radii_mm.windows(2)).enumerate() {
+            for (k, (w, r)) in b
+                .points_mm
+                .windows(2)
+                .zip(b.radii_mm.windows(2))
+                .enumerate()
+            {
                 let delta = w[1] - w[0];
                 let length_sq = delta.length_squared();
                 let length_mm = w[0].distance(w[1]);
-                let tangent = delta
-                    .try_normalize()
-                    .unwrap_or_else(|| b.direction());
+                let tangent = delta.try_normalize().unwrap_or_else(|| b.direction());
                 raw.push(Segment {
                     start_mm: w[0],
                     delta_mm: delta,
-                    inv_length_sq: if length_sq > 0.0 { 1.0 / length_sq } else { 0.0 },
+                    inv_length_sq: if length_sq > 0.0 {
+                        1.0 / length_sq
+                    } else {
+                        0.0
+                    },
                     canonical: infos.len() as u32,
                 });
                 infos.push(SegmentInfo {
@@ -165,10 +172,7 @@ impl CenterlineIndex {
             infos,
         };
         if !raw.is_empty() {
-            let centroids: Vec<Vec3> = raw
-                .iter()
-                .map(|s| s.start_mm + s.delta_mm * 0.5)
-                .collect();
+            let centroids: Vec<Vec3> = raw.iter().map(|s| s.start_mm + s.delta_mm * 0.5).collect();
             let mut order: Vec<u32> = (0..raw.len() as u32).collect();
             index.build_node(&raw, &centroids, &mut order);
         }
@@ -188,7 +192,9 @@ impl CenterlineIndex {
             hi = hi.max(s.start_mm).max(s.start_mm + s.delta_mm);
             clo = clo.min(centroids[i as usize]);
             chi = chi.max(centroids[i as usize]);
-            max_radius_mm = max_radius_mm.max(info.radius_start_mm).max(info.radius_end_mm);
+            max_radius_mm = max_radius_mm
+                .max(info.radius_start_mm)
+                .max(info.radius_end_mm);
         }
         let margin = box_margin_mm(lo, hi);
         self.nodes.push(Node {
@@ -431,7 +437,11 @@ mod tests {
                     _ => random_point(&mut rng, 120.0),
                 };
                 let fast = index.nearest(&tree, p);
-                assert_eq!(fast, index.brute_force(&tree, p, None), "seed {seed} point {p}");
+                assert_eq!(
+                    fast,
+                    index.brute_force(&tree, p, None),
+                    "seed {seed} point {p}"
+                );
                 let hit = fast.expect("finite point");
                 let oracle = oracle_distance_mm(&tree, p);
                 assert!(
@@ -488,12 +498,24 @@ mod tests {
         assert_eq!((hit.branch, hit.segment, hit.t), (0, 3, 1.0));
         assert_eq!(hit.distance_mm, 10.0);
         assert_eq!(hit.point_mm, Vec3::ZERO);
-        let rmb = index.infos.iter().position(|i| i.branch == 1).expect("RMB segments");
+        let rmb = index
+            .infos
+            .iter()
+            .position(|i| i.branch == 1)
+            .expect("RMB segments");
         let (t, d2) = closest_on_segment(
-            index.segments.iter().find(|s| s.canonical as usize == rmb).expect("indexed"),
+            index
+                .segments
+                .iter()
+                .find(|s| s.canonical as usize == rmb)
+                .expect("indexed"),
             p,
         );
-        assert_eq!((t, d2), (0.0, 100.0), "the RMB's first segment ties exactly");
+        assert_eq!(
+            (t, d2),
+            (0.0, 100.0),
+            "the RMB's first segment ties exactly"
+        );
     }
 
     #[test]
@@ -518,7 +540,11 @@ mod tests {
         let hit = index.nearest(&tree, p0 - Vec3::Z * 4.0).expect("finite");
         assert_eq!((hit.segment, hit.t), (0, 0.0));
         assert_eq!(hit.distance_mm, 4.0);
-        assert_eq!(hit.tangent, Vec3::Z, "a zero-length segment takes the branch direction");
+        assert_eq!(
+            hit.tangent,
+            Vec3::Z,
+            "a zero-length segment takes the branch direction"
+        );
         for bad in [Vec3::NAN, Vec3::new(0.0, f32::INFINITY, 0.0)] {
             assert_eq!(index.nearest(&tree, bad), None);
             assert_eq!(index.nearest_within_lumen(&tree, bad, 1.0), None);

@@ -29,7 +29,10 @@ fn new_rejects_broken_trees_naming_the_field() {
         ("tree.branches", Box::new(|t| t.branches.clear())),
         ("tree.branches[2].id", Box::new(|t| t.branches[2].id = 7)),
         // The parent's children list is checked first, so the mismatch is reported there.
-        ("tree.branches[0].children[0]", Box::new(|t| t.branches[1].parent = None)),
+        (
+            "tree.branches[0].children[0]",
+            Box::new(|t| t.branches[1].parent = None),
+        ),
         (
             "tree.branches[3].parent",
             Box::new(|t| {
@@ -37,15 +40,42 @@ fn new_rejects_broken_trees_naming_the_field() {
                 t.branches[2].children.retain(|&c| c != 3);
             }),
         ),
-        ("tree.branches[0].children[1]", Box::new(|t| t.branches[0].children[1] = 3)),
-        ("tree.branches[0].children[1]", Box::new(|t| t.branches[0].children[1] = 99)),
-        ("tree.branches[2].generation", Box::new(|t| t.branches[2].generation = 4)),
-        ("tree.branches[0].horsfield_order", Box::new(|t| t.branches[0].horsfield_order = 1)),
-        ("tree.branches[3].points_mm", Box::new(|t| t.branches[3].points_mm.truncate(1))),
-        ("tree.branches[3].radii_mm", Box::new(|t| t.branches[3].radii_mm.push(1.0))),
-        ("tree.branches[1].points_mm[2]", Box::new(|t| t.branches[1].points_mm[2].y = f32::NAN)),
-        ("tree.branches[4].radii_mm[1]", Box::new(|t| t.branches[4].radii_mm[1] = -1.0)),
-        ("tree.branches[4].radii_mm[0]", Box::new(|t| t.branches[4].radii_mm[0] = f32::INFINITY)),
+        (
+            "tree.branches[0].children[1]",
+            Box::new(|t| t.branches[0].children[1] = 3),
+        ),
+        (
+            "tree.branches[0].children[1]",
+            Box::new(|t| t.branches[0].children[1] = 99),
+        ),
+        (
+            "tree.branches[2].generation",
+            Box::new(|t| t.branches[2].generation = 4),
+        ),
+        (
+            "tree.branches[0].horsfield_order",
+            Box::new(|t| t.branches[0].horsfield_order = 1),
+        ),
+        (
+            "tree.branches[3].points_mm",
+            Box::new(|t| t.branches[3].points_mm.truncate(1)),
+        ),
+        (
+            "tree.branches[3].radii_mm",
+            Box::new(|t| t.branches[3].radii_mm.push(1.0)),
+        ),
+        (
+            "tree.branches[1].points_mm[2]",
+            Box::new(|t| t.branches[1].points_mm[2].y = f32::NAN),
+        ),
+        (
+            "tree.branches[4].radii_mm[1]",
+            Box::new(|t| t.branches[4].radii_mm[1] = -1.0),
+        ),
+        (
+            "tree.branches[4].radii_mm[0]",
+            Box::new(|t| t.branches[4].radii_mm[0] = f32::INFINITY),
+        ),
     ];
     for (expected, break_it) in cases {
         let mut tree = small_tree();
@@ -57,15 +87,39 @@ fn new_rejects_broken_trees_naming_the_field() {
 #[test]
 fn new_rejects_broken_meshes_naming_the_field() {
     let cases: Vec<(&str, Box<dyn Fn(&mut TriMesh)>)> = vec![
-        ("mesh.normals", Box::new(|m| { m.normals.pop(); })),
-        ("mesh.branch_ids", Box::new(|m| { m.branch_ids.pop(); })),
-        ("mesh.surface_coords", Box::new(|m| { m.surface_coords.pop(); })),
-        ("mesh.positions_mm[5]", Box::new(|m| m.positions_mm[5].x = f32::NAN)),
+        (
+            "mesh.normals",
+            Box::new(|m| {
+                m.normals.pop();
+            }),
+        ),
+        (
+            "mesh.branch_ids",
+            Box::new(|m| {
+                m.branch_ids.pop();
+            }),
+        ),
+        (
+            "mesh.surface_coords",
+            Box::new(|m| {
+                m.surface_coords.pop();
+            }),
+        ),
+        (
+            "mesh.positions_mm[5]",
+            Box::new(|m| m.positions_mm[5].x = f32::NAN),
+        ),
         ("mesh.normals[3]", Box::new(|m| m.normals[3] *= 1.01)),
         ("mesh.normals[4]", Box::new(|m| m.normals[4] = Vec3::ZERO)),
         ("mesh.branch_ids[6]", Box::new(|m| m.branch_ids[6] = 5)),
-        ("mesh.surface_coords[2][1]", Box::new(|m| m.surface_coords[2][1] = f32::NAN)),
-        ("mesh.triangles[7]", Box::new(|m| m.triangles[7][2] = 1_000_000)),
+        (
+            "mesh.surface_coords[2][1]",
+            Box::new(|m| m.surface_coords[2][1] = f32::NAN),
+        ),
+        (
+            "mesh.triangles[7]",
+            Box::new(|m| m.triangles[7][2] = 1_000_000),
+        ),
     ];
     for (expected, break_it) in cases {
         let tree = small_tree();
@@ -85,7 +139,10 @@ fn landmarks_are_the_named_branches_in_id_order() {
         .collect();
     assert_eq!(names, [(0, "Trachea"), (1, "RMB"), (2, "LMB"), (3, "LUL")]);
     for l in airway.landmarks() {
-        assert_eq!(l.points_mm, airway.tree().branches[l.branch as usize].points_mm);
+        assert_eq!(
+            l.points_mm,
+            airway.tree().branches[l.branch as usize].points_mm
+        );
     }
 }
 
@@ -125,16 +182,37 @@ fn branch_at_prefers_the_lumen_the_point_is_in_over_the_nearest_centerline() {
         seed: 0,
         params: crate::anatomy::TreeParams::adult(),
         branches: vec![
-            branch(0, None, None, vec![1], 0, 2, None,
-                vec![Vec3::new(0.0, 0.0, 50.0), Vec3::ZERO], vec![10.0, 10.0]),
-            branch(1, None, Some(0), vec![], 1, 1, None,
-                vec![Vec3::ZERO, Vec3::new(13.0, 0.0, 30.0)], vec![1.0, 1.0]),
+            branch(
+                0,
+                None,
+                None,
+                vec![1],
+                0,
+                2,
+                None,
+                vec![Vec3::new(0.0, 0.0, 50.0), Vec3::ZERO],
+                vec![10.0, 10.0],
+            ),
+            branch(
+                1,
+                None,
+                Some(0),
+                vec![],
+                1,
+                1,
+                None,
+                vec![Vec3::ZERO, Vec3::new(13.0, 0.0, 30.0)],
+                vec![1.0, 1.0],
+            ),
         ],
     };
     let airway = Airway::new(tree, TriMesh::default()).expect("valid");
     let p = Vec3::new(8.0, 0.0, 25.0);
     let nearest = airway.nearest_centerline(p).expect("finite");
-    assert_eq!(nearest.branch, 1, "the daughter's centerline is the nearer one");
+    assert_eq!(
+        nearest.branch, 1,
+        "the daughter's centerline is the nearer one"
+    );
     assert_eq!(airway.branch_at(p), Some(0));
 }
 
@@ -151,7 +229,10 @@ fn distance_to_centerline_matches_the_nearest_hit() {
         let hit = airway.nearest_centerline(p).expect("finite");
         assert_eq!(airway.distance_to_centerline_mm(p), Some(hit.distance_mm));
     }
-    assert_eq!(airway.distance_to_centerline_mm(Vec3::new(f32::INFINITY, 0.0, 0.0)), None);
+    assert_eq!(
+        airway.distance_to_centerline_mm(Vec3::new(f32::INFINITY, 0.0, 0.0)),
+        None
+    );
 }
 
 #[test]
@@ -166,13 +247,18 @@ fn save_load_round_trip_is_exact() {
         assert_eq!(back.tree(), airway.tree());
         let (a, b) = (airway.mesh(), back.mesh());
         let bits = |v: &[Vec3]| -> Vec<[u32; 3]> {
-            v.iter().map(|p| [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()]).collect()
+            v.iter()
+                .map(|p| [p.x.to_bits(), p.y.to_bits(), p.z.to_bits()])
+                .collect()
         };
         assert_eq!(bits(&a.positions_mm), bits(&b.positions_mm));
         assert_eq!(bits(&a.normals), bits(&b.normals));
         assert_eq!(a.branch_ids, b.branch_ids);
         let coord_bits = |m: &TriMesh| -> Vec<[u32; 2]> {
-            m.surface_coords.iter().map(|c| c.map(f32::to_bits)).collect()
+            m.surface_coords
+                .iter()
+                .map(|c| c.map(f32::to_bits))
+                .collect()
         };
         assert_eq!(coord_bits(a), coord_bits(b));
         assert_eq!(a.triangles, b.triangles);
@@ -188,14 +274,20 @@ fn save_load_round_trip_is_exact() {
 
 #[test]
 fn the_same_airway_gives_byte_identical_files() {
-    let (d1, d2) = (tempfile::tempdir().expect("dir"), tempfile::tempdir().expect("dir"));
+    let (d1, d2) = (
+        tempfile::tempdir().expect("dir"),
+        tempfile::tempdir().expect("dir"),
+    );
     small_airway().save(d1.path()).expect("save");
     small_airway().save(d2.path()).expect("save");
     for name in [json::FILE_NAME, ply::FILE_NAME, glb::FILE_NAME] {
         let a = std::fs::read(d1.path().join(name)).expect("read");
         let b = std::fs::read(d2.path().join(name)).expect("read");
         assert!(!a.is_empty());
-        assert!(a == b, "{name} differs between two saves of the same airway");
+        assert!(
+            a == b,
+            "{name} differs between two saves of the same airway"
+        );
     }
 }
 
@@ -203,18 +295,30 @@ fn the_same_airway_gives_byte_identical_files() {
 fn load_reports_missing_and_corrupt_files_naming_them() {
     let dir = tempfile::tempdir().expect("temp dir");
     let err = Airway::load(dir.path()).expect_err("empty folder");
-    assert!(matches!(&err, AirwayError::Missing { path } if path.ends_with("airway.json")), "{err}");
-    assert!(err.to_string().ends_with(&dir.path().join("airway.json").display().to_string()));
+    assert!(
+        matches!(&err, AirwayError::Missing { path } if path.ends_with("airway.json")),
+        "{err}"
+    );
+    assert!(
+        err.to_string()
+            .ends_with(&dir.path().join("airway.json").display().to_string())
+    );
 
     small_airway().save(dir.path()).expect("save");
     std::fs::remove_file(dir.path().join("airway.ply")).expect("remove");
     let err = Airway::load(dir.path()).expect_err("no ply");
-    assert!(matches!(&err, AirwayError::Missing { path } if path.ends_with("airway.ply")), "{err}");
+    assert!(
+        matches!(&err, AirwayError::Missing { path } if path.ends_with("airway.ply")),
+        "{err}"
+    );
 
     // A mesh whose branch ids name branches the tree does not have.
     let tree = small_tree();
     let mesh = capped_tube(Vec3::ZERO, Vec3::Z, 1.0, 8, 1, 4);
-    Airway::new(tree.clone(), mesh).expect("valid").save(dir.path()).expect("save");
+    Airway::new(tree.clone(), mesh)
+        .expect("valid")
+        .save(dir.path())
+        .expect("save");
     let mut fewer = tree;
     fewer.branches.truncate(1);
     fewer.branches[0].children.clear();
@@ -246,7 +350,10 @@ fn truncated_and_garbled_folders_give_errors_not_panics() {
         cuts.extend((0..200).map(|_| rng.random_range(0..end)));
         for cut in cuts {
             std::fs::write(dir.path().join(name), &good[..cut]).expect("write");
-            assert!(Airway::load(dir.path()).is_err(), "{name} cut at {cut} loaded");
+            assert!(
+                Airway::load(dir.path()).is_err(),
+                "{name} cut at {cut} loaded"
+            );
         }
         // Random byte flips: may load (a flipped mantissa bit is still a valid file) but must
         // never panic.

@@ -106,7 +106,10 @@ pub(crate) fn tree(tree: &AirwayTree) -> Result<(), Issue> {
         for (k, &c) in b.children.iter().enumerate() {
             let field = at(&format!("children[{k}]"));
             if c as usize >= n {
-                return Err(Issue::new(field, format!("is {c} but there are only {n} branches")));
+                return Err(Issue::new(
+                    field,
+                    format!("is {c} but there are only {n} branches"),
+                ));
             }
             if tree.branches[c as usize].parent != Some(b.id) {
                 return Err(Issue::new(
@@ -121,7 +124,10 @@ pub(crate) fn tree(tree: &AirwayTree) -> Result<(), Issue> {
         if b.points_mm.len() < 2 {
             return Err(Issue::new(
                 at("points_mm"),
-                format!("has {} points; a centerline needs at least 2", b.points_mm.len()),
+                format!(
+                    "has {} points; a centerline needs at least 2",
+                    b.points_mm.len()
+                ),
             ));
         }
         if b.radii_mm.len() != b.points_mm.len() {
@@ -194,7 +200,10 @@ pub(crate) fn mesh(mesh: &TriMesh, branch_count: usize) -> Result<(), Issue> {
     }
     for (i, p) in mesh.positions_mm.iter().enumerate() {
         if !p.is_finite() {
-            return Err(Issue::new(format!("positions_mm[{i}]"), format!("position {p} is not finite")));
+            return Err(Issue::new(
+                format!("positions_mm[{i}]"),
+                format!("position {p} is not finite"),
+            ));
         }
     }
     for (i, nrm) in mesh.normals.iter().enumerate() {
@@ -218,7 +227,10 @@ pub(crate) fn mesh(mesh: &TriMesh, branch_count: usize) -> Result<(), Issue> {
     }
     for (i, [along, around]) in mesh.surface_coords.iter().enumerate() {
         if !along.is_finite() {
-            return Err(Issue::new(format!("surface_coords[{i}][0]"), format!("{along} is not finite")));
+            return Err(Issue::new(
+                format!("surface_coords[{i}][0]"),
+                format!("{along} is not finite"),
+            ));
         }
         if !around.is_finite() {
             return Err(Issue::new(
