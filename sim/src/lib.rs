@@ -13,6 +13,9 @@
 
 pub mod airway;
 pub mod anatomy;
+pub mod camera;
 pub mod mesh;
 pub mod pose;
+pub mod raycast;
+pub mod render;
 pub mod seed;
