@@ -1,9 +1,10 @@
 //! The airway world: a bronchial tree and its lumen mesh, with the spatial queries the tracker
 //! and the flights use, saved and loaded as a folder of files.
 //!
-//! [`Airway::new`] checks the tree and the mesh once and builds a bounding-volume hierarchy over
-//! every centerline segment, so [`Airway::nearest_centerline`] is an exact nearest-point search
-//! that allocates nothing. Everything is in the LPS world frame, millimetres.
+//! [`Airway::new`] checks the tree and the mesh once and builds two hierarchies: one over every
+//! centerline segment, so [`Airway::nearest_centerline`] is an exact nearest-point search that
+//! allocates nothing, and a [`crate::raycast::Bvh`] over the mesh triangles for
+//! [`Airway::inside`] and the wall distances. Everything is in the LPS world frame, millimetres.
 //!
 //! A folder holds three files (see DESIGN.md "File formats"):
 //! - [`json::FILE_NAME`] (`airway.json`): the tree, read back exactly;
@@ -51,6 +52,7 @@ use glam::Vec3;
 
 use crate::anatomy::{AirwayTree, BranchId};
 use crate::mesh::TriMesh;
+use crate::raycast::{Bvh, ClosestPoint, RaycastError};
 
 pub use query::CenterlineHit;
 use query::CenterlineIndex;
@@ -144,13 +146,16 @@ pub struct Landmark {
 }
 
 /// A bronchial tree and its lumen mesh, checked for consistency, with spatial indices for fast
-/// queries. Fields are private so that the indices can never go stale; take the parts back
-/// with [`Airway::into_parts`].
+/// queries: a hierarchy over the centerline segments, and a [`Bvh`] over the mesh triangles for
+/// the wall queries. Fields are private so that the indices can never go stale; take the parts
+/// back with [`Airway::into_parts`].
 #[derive(Clone, Debug)]
 pub struct Airway {
     tree: AirwayTree,
     mesh: TriMesh,
     centerlines: CenterlineIndex,
+    /// `None` when the mesh has no triangles (a centerline-only airway).
+    wall: Option<Bvh>,
     landmarks: Vec<Landmark>,
 }
 
@@ -167,6 +172,16 @@ impl Airway {
         validate::tree(&tree).map_err(|issue| issue.into_error("tree."))?;
         validate::mesh(&mesh, tree.branches.len()).map_err(|issue| issue.into_error("mesh."))?;
         let centerlines = CenterlineIndex::build(&tree);
+        let wall = match Bvh::new(&mesh) {
+            Ok(bvh) => Some(bvh),
+            Err(RaycastError::EmptyMesh) => None,
+            Err(other) => {
+                return Err(AirwayError::Invalid {
+                    field: "mesh".to_owned(),
+                    reason: other.to_string(),
+                });
+            }
+        };
         let landmarks = tree
             .named_branches()
             .filter_map(|b| {
@@ -181,6 +196,7 @@ impl Airway {
             tree,
             mesh,
             centerlines,
+            wall,
             landmarks,
         })
     }
@@ -193,6 +209,12 @@ impl Airway {
     /// The lumen mesh (LPS millimetres).
     pub fn mesh(&self) -> &TriMesh {
         &self.mesh
+    }
+
+    /// The triangle hierarchy over the mesh (`None` for a mesh without triangles), for callers
+    /// that ray-cast the same mesh and need not build their own.
+    pub fn wall_bvh(&self) -> Option<&Bvh> {
+        self.wall.as_ref()
     }
 
     /// Gives the tree and the mesh back, dropping the indices.
@@ -228,15 +250,54 @@ impl Airway {
     /// The branch whose lumen contains `p_mm`: among centerline points whose distance from
     /// `p_mm` is at most their interpolated radius × (1 + `tolerance`), the nearest one's branch
     /// (so at a bifurcation the point goes to the daughter whose lumen it is in, not to whichever
-    /// centerline happens to be nearest). `None` when no centerline is that close, when
-    /// `tolerance` is negative or not finite, or when `p_mm` is not finite.
+    /// centerline happens to be nearest). When no centerline is that close but `p_mm` is inside
+    /// the mesh (a wide blend at a bifurcation, a bulge of the wall), the nearest centerline's
+    /// branch. `None` outside the lumen, when `tolerance` is negative or not finite, or when
+    /// `p_mm` is not finite.
     pub fn branch_at_with_tolerance(&self, p_mm: Vec3, tolerance: f32) -> Option<BranchId> {
         if !(tolerance.is_finite() && tolerance >= 0.0) {
             return None;
         }
-        self.centerlines
+        if let Some(hit) = self
+            .centerlines
             .nearest_within_lumen(&self.tree, p_mm, 1.0 + tolerance)
-            .map(|hit| hit.branch)
+        {
+            return Some(hit.branch);
+        }
+        if self.inside(p_mm) {
+            return self.nearest_centerline(p_mm).map(|hit| hit.branch);
+        }
+        None
+    }
+
+    /// True when `p_mm` is inside the lumen mesh (ray-crossing parity, majority of three
+    /// directions; meaningful for the watertight meshes `mesh::build` makes). False for a mesh
+    /// without triangles and for non-finite points.
+    pub fn inside(&self, p_mm: Vec3) -> bool {
+        p_mm.is_finite() && self.wall.as_ref().is_some_and(|bvh| bvh.inside(p_mm))
+    }
+
+    /// The wall point nearest to `p_mm`, with its triangle and distance. `None` for a mesh
+    /// without triangles or a non-finite point.
+    pub fn nearest_wall(&self, p_mm: Vec3) -> Option<ClosestPoint> {
+        if !p_mm.is_finite() {
+            return None;
+        }
+        self.wall.as_ref().map(|bvh| bvh.closest_point(p_mm))
+    }
+
+    /// Distance from `p_mm` to the nearest wall point, millimetres, whichever side of the wall
+    /// `p_mm` is on (see [`Airway::signed_distance_to_wall_mm`]). `None` for a mesh without
+    /// triangles or a non-finite point.
+    pub fn distance_to_wall_mm(&self, p_mm: Vec3) -> Option<f32> {
+        self.nearest_wall(p_mm).map(|c| c.distance_mm)
+    }
+
+    /// Distance to the wall, positive inside the lumen and negative outside it: how much room a
+    /// camera at `p_mm` has. `None` for a mesh without triangles or a non-finite point.
+    pub fn signed_distance_to_wall_mm(&self, p_mm: Vec3) -> Option<f32> {
+        let d = self.distance_to_wall_mm(p_mm)?;
+        Some(if self.inside(p_mm) { d } else { -d })
     }
 
     /// Writes `airway.json`, `airway.ply` and `airway.glb` into `dir` (created if missing).

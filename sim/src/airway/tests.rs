@@ -370,3 +370,87 @@ fn truncated_and_garbled_folders_give_errors_not_panics() {
     }
     Airway::load(dir.path()).expect("restored folder loads");
 }
+
+/// One straight branch of radius `tree_radius_mm` inside a closed tube of radius 9 mm (64
+/// sides) from z = 100 down to z = 0.
+fn tube_airway(tree_radius_mm: f32) -> Airway {
+    use super::fixtures::branch;
+    let (top, bottom) = (Vec3::new(0.0, 0.0, 100.0), Vec3::ZERO);
+    let tree = AirwayTree {
+        seed: 0,
+        params: crate::anatomy::TreeParams::adult(),
+        branches: vec![branch(
+            0,
+            Some("Trachea"),
+            None,
+            vec![],
+            0,
+            1,
+            None,
+            vec![top, bottom],
+            vec![tree_radius_mm; 2],
+        )],
+    };
+    Airway::new(tree, capped_tube(top, bottom, 9.0, 64, 10, 0)).expect("valid")
+}
+
+#[test]
+fn wall_queries_on_a_closed_tube() {
+    let airway = tube_airway(9.0);
+    assert!(airway.wall_bvh().is_some());
+    // The 64-gon's inradius: the nearest wall is a flat facet at most this far out.
+    let inradius = 9.0 * (std::f32::consts::PI / 64.0).cos();
+    for (p, inside) in [
+        (Vec3::new(0.0, 0.0, 50.0), true),
+        (Vec3::new(5.0, 3.0, 20.0), true),
+        (Vec3::new(0.0, -8.5, 99.0), true),
+        (Vec3::new(9.5, 0.0, 50.0), false),
+        (Vec3::new(0.0, 0.0, 101.0), false),
+        (Vec3::new(0.0, 0.0, -0.5), false),
+        (Vec3::new(40.0, 40.0, 40.0), false),
+    ] {
+        assert_eq!(airway.inside(p), inside, "{p}");
+        let d = airway.distance_to_wall_mm(p).expect("mesh present");
+        let radial = p.truncate().length();
+        let expected = if p.z > 100.0 || p.z < 0.0 {
+            // Beyond a cap, straight above or below its centre.
+            if p.z > 100.0 { p.z - 100.0 } else { -p.z }
+        } else if inside {
+            (9.0 - radial).min(100.0 - p.z).min(p.z)
+        } else {
+            radial - 9.0
+        };
+        assert!(
+            (d - expected).abs() <= 9.0 - inradius + 1e-4,
+            "{p}: wall {d}, expected about {expected}"
+        );
+        let signed = airway.signed_distance_to_wall_mm(p).expect("mesh present");
+        assert_eq!(signed, if inside { d } else { -d });
+        let wall = airway.nearest_wall(p).expect("mesh present");
+        assert!((wall.point_mm.distance(p) - d).abs() < 1e-4);
+    }
+    assert!(!airway.inside(Vec3::NAN));
+    assert_eq!(airway.distance_to_wall_mm(Vec3::NAN), None);
+}
+
+#[test]
+fn wall_queries_answer_nothing_without_a_mesh() {
+    let airway = Airway::new(small_tree(), TriMesh::default()).expect("valid");
+    assert!(airway.wall_bvh().is_none());
+    assert!(!airway.inside(Vec3::new(0.0, 0.0, 50.0)));
+    assert_eq!(airway.distance_to_wall_mm(Vec3::ZERO), None);
+    assert_eq!(airway.signed_distance_to_wall_mm(Vec3::ZERO), None);
+    assert_eq!(airway.nearest_wall(Vec3::ZERO), None);
+}
+
+#[test]
+fn branch_at_falls_back_to_the_nearest_centerline_inside_the_mesh() {
+    // The centerline says 4 mm but the wall is at 9 mm: 7 mm off the axis is beyond
+    // 4 × (1 + tolerance) yet inside the mesh, so it belongs to the (only) branch; 12 mm off the
+    // axis is outside everything.
+    let airway = tube_airway(4.0);
+    assert_eq!(airway.branch_at(Vec3::new(7.0, 0.0, 50.0)), Some(0));
+    assert_eq!(airway.branch_at(Vec3::new(0.0, 2.0, 50.0)), Some(0));
+    assert_eq!(airway.branch_at(Vec3::new(12.0, 0.0, 50.0)), None);
+    assert_eq!(airway.branch_at(Vec3::new(0.0, 0.0, 130.0)), None);
+}
