@@ -11,6 +11,10 @@ use crate::mesh::TriMesh;
 use crate::seed::stream;
 
 /// A branch from explicit points and radii.
+#[expect(
+    clippy::too_many_arguments,
+    reason = "a test helper taking Branch's fields in their declared order"
+)]
 pub(crate) fn branch(
     id: BranchId,
     name: Option<&str>,

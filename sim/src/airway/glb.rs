@@ -491,10 +491,10 @@ pub fn encode(airway: &Airway) -> Result<Vec<u8>, AirwayError> {
 /// padded with zeros, each to a multiple of 4 bytes.
 /// GLB lengths are u32, so the whole file must stay below 4 GiB.
 fn container(mut json_bytes: Vec<u8>, mut bin: Vec<u8>) -> Result<Vec<u8>, AirwayError> {
-    while json_bytes.len() % 4 != 0 {
+    while !json_bytes.len().is_multiple_of(4) {
         json_bytes.push(b' ');
     }
-    while bin.len() % 4 != 0 {
+    while !bin.len().is_multiple_of(4) {
         bin.push(0);
     }
     let total = 12 + 8 + json_bytes.len() + 8 + bin.len();

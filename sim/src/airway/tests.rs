@@ -14,6 +14,11 @@ fn small_airway() -> Airway {
     Airway::new(tree, mesh).expect("fixture is valid")
 }
 
+/// A way of breaking a valid tree, for the construction-check tables.
+type TreeEdit = Box<dyn Fn(&mut AirwayTree)>;
+/// A way of breaking a valid mesh.
+type MeshEdit = Box<dyn Fn(&mut TriMesh)>;
+
 /// The field named by an `Invalid` error from `Airway::new`.
 fn invalid_field(tree: AirwayTree, mesh: TriMesh) -> String {
     match Airway::new(tree, mesh) {
@@ -25,7 +30,7 @@ fn invalid_field(tree: AirwayTree, mesh: TriMesh) -> String {
 
 #[test]
 fn new_rejects_broken_trees_naming_the_field() {
-    let cases: Vec<(&str, Box<dyn Fn(&mut AirwayTree)>)> = vec![
+    let cases: Vec<(&str, TreeEdit)> = vec![
         ("tree.branches", Box::new(|t| t.branches.clear())),
         ("tree.branches[2].id", Box::new(|t| t.branches[2].id = 7)),
         // The parent's children list is checked first, so the mismatch is reported there.
@@ -86,7 +91,7 @@ fn new_rejects_broken_trees_naming_the_field() {
 
 #[test]
 fn new_rejects_broken_meshes_naming_the_field() {
-    let cases: Vec<(&str, Box<dyn Fn(&mut TriMesh)>)> = vec![
+    let cases: Vec<(&str, MeshEdit)> = vec![
         (
             "mesh.normals",
             Box::new(|m| {
