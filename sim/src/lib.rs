@@ -13,6 +13,8 @@
 
 pub mod anatomy;
 pub mod camera;
+#[cfg(feature = "gpu")]
+pub mod gpu;
 pub mod mesh;
 pub mod pose;
 pub mod raycast;
