@@ -29,6 +29,9 @@
 pub mod airway;
 pub mod anatomy;
 pub mod camera;
+#[cfg(feature = "gpu")]
+pub mod gpu;
+pub mod images;
 pub mod labels;
 pub mod mesh;
 pub mod pose;
