@@ -153,6 +153,65 @@ fn bench(c: &mut Criterion) {
         })
     });
     group.finish();
+
+    // Criterion measures wall time, which a shared, overloaded machine inflates by the load
+    // factor. Also print on-CPU time per call from the kernel's schedstat (Linux only).
+    let mut i = 0;
+    cpu_time_per_call("nearest_centerline/inside lumen", 2_000_000, || {
+        i = (i + 1) % inside.len();
+        black_box(airway.nearest_centerline(black_box(inside[i])));
+    });
+    let mut i = 0;
+    cpu_time_per_call("nearest_centerline/bounding box", 2_000_000, || {
+        i = (i + 1) % anywhere.len();
+        black_box(airway.nearest_centerline(black_box(anywhere[i])));
+    });
+    // Reference: a brute-force scan of every segment, the same arithmetic per segment.
+    let segments: Vec<(Vec3, Vec3)> = tree
+        .branches
+        .iter()
+        .flat_map(|b| b.points_mm.windows(2).map(|w| (w[0], w[1] - w[0])))
+        .collect();
+    let mut i = 0;
+    cpu_time_per_call("brute force scan/inside lumen", 20_000, || {
+        i = (i + 1) % inside.len();
+        let p = black_box(inside[i]);
+        let mut best = f32::INFINITY;
+        for &(a, d) in &segments {
+            let t = ((p - a).dot(d) / d.length_squared().max(f32::MIN_POSITIVE)).clamp(0.0, 1.0);
+            best = best.min((p - (a + d * t)).length_squared());
+        }
+        black_box(best);
+    });
+    let mut i = 0;
+    cpu_time_per_call("branch_at/inside lumen", 2_000_000, || {
+        i = (i + 1) % inside.len();
+        black_box(airway.branch_at(black_box(inside[i])));
+    });
+}
+
+/// This thread's on-CPU time in nanoseconds (first field of `/proc/thread-self/schedstat`).
+fn thread_cpu_ns() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    text.split_whitespace().next()?.parse().ok()
+}
+
+/// Prints the on-CPU and wall nanoseconds per call of `f` over `calls` calls.
+fn cpu_time_per_call(label: &str, calls: u32, mut f: impl FnMut()) {
+    let (Some(cpu0), wall0) = (thread_cpu_ns(), std::time::Instant::now()) else {
+        eprintln!("{label}: no /proc/thread-self/schedstat; on-CPU time not measured");
+        return;
+    };
+    for _ in 0..calls {
+        f();
+    }
+    let wall_ns = wall0.elapsed().as_nanos() as f64;
+    let cpu1 = thread_cpu_ns().unwrap_or(cpu0);
+    eprintln!(
+        "{label}: {:.0} ns on-CPU, {:.0} ns wall per call ({calls} calls)",
+        (cpu1 - cpu0) as f64 / f64::from(calls),
+        wall_ns / f64::from(calls)
+    );
 }
 
 criterion_group!(benches, bench);

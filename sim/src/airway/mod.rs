@@ -232,7 +232,7 @@ impl Airway {
     /// that comes first in branch-id, then point order. `None` only when `p_mm` is not finite.
     /// Allocation-free; about 100–300 ns on a grown adult tree (see `benches/airway.rs`).
     pub fn nearest_centerline(&self, p_mm: Vec3) -> Option<CenterlineHit> {
-        self.centerlines.nearest(&self.tree, p_mm)
+        self.centerlines.nearest(p_mm)
     }
 
     /// Distance from `p_mm` to the nearest centerline point, millimetres; `None` only when
@@ -260,7 +260,7 @@ impl Airway {
         }
         if let Some(hit) = self
             .centerlines
-            .nearest_within_lumen(&self.tree, p_mm, 1.0 + tolerance)
+            .nearest_within_lumen(p_mm, 1.0 + tolerance)
         {
             return Some(hit.branch);
         }

@@ -1,26 +1,29 @@
 //! Exact nearest-point queries over every centerline segment, through a bounding-volume
 //! hierarchy built once per airway.
 //!
-//! The hierarchy is a binary tree of axis-aligned boxes split at the median segment along the
-//! widest axis, flattened depth-first (a node's left child follows it; inner nodes store the
-//! right child's index). A query descends the nearer child first and skips every box farther
-//! than the best segment so far, with a fixed-size stack: no allocation per call.
+//! The hierarchy is 4-wide: each node stores the boxes of its (up to) four children side by
+//! side, one coordinate per SIMD lane, so one node visit tests four boxes at once and touches
+//! one small block of memory. Children are split at the median segment along the widest axis,
+//! twice. A query visits children nearest first and skips every box farther than the best
+//! segment so far, with a fixed-size stack: no allocation per call. A grown adult tree has
+//! tens of thousands of segments, so a query visits about five to ten nodes.
 //!
 //! Exactness: a segment's distance is computed by one function ([`closest_on_segment`]) whether
 //! it is reached through the hierarchy or by a brute-force scan, boxes are inflated by a margin
 //! far above f32 rounding so no box is skipped wrongly, and ties go to the lowest canonical
 //! segment index. So the answer equals a brute-force scan's bit for bit.
 
-use glam::Vec3;
+use glam::{Vec3, Vec4};
 
 use crate::anatomy::{AirwayTree, BranchId};
 
-/// Most segments in a leaf. Four keeps leaves within one or two cache lines and the tree
-/// shallow; measured against 2 and 8 in `benches/airway.rs`.
-const LEAF_SIZE: usize = 4;
+/// Most segments in a leaf: a leaf's segments fill two or three cache lines, about what one
+/// node visit costs.
+const LEAF_SIZE: usize = 6;
 
-/// Traversal stack depth. Median splits halve the segment count per level, so depth stays
-/// below 33 for any `u32` number of segments; each level pushes at most one entry.
+/// Traversal stack depth. Each level of median splits quarters the segment count, so depth
+/// stays below 17 for any `u32` number of segments; each visit pushes at most three entries
+/// beyond the one it pops.
 const STACK_DEPTH: usize = 64;
 
 /// The nearest centerline point to a query point and what the tracker and flights need about it.
@@ -72,25 +75,62 @@ struct SegmentInfo {
     tangent: Vec3,
 }
 
-/// A hierarchy node.
+/// A hierarchy node: the boxes of up to four children, lane `k` for child `k`. Unused lanes
+/// have empty boxes (min +∞, max −∞), whose distance is +∞, so they are never visited.
 #[derive(Clone, Copy, Debug)]
 struct Node {
-    min_mm: Vec3,
-    max_mm: Vec3,
-    /// The largest end radius of any segment below, for the lumen-gated search.
-    max_radius_mm: f32,
-    /// Leaf: first segment (hierarchy order). Inner: index of the right child.
-    first: u32,
-    /// Leaf: number of segments (≥ 1). Inner: 0.
-    count: u32,
+    min_x: Vec4,
+    min_y: Vec4,
+    min_z: Vec4,
+    max_x: Vec4,
+    max_y: Vec4,
+    max_z: Vec4,
+    /// The largest end radius of any segment below each child, for the lumen-gated search.
+    max_radius_mm: Vec4,
+    /// Inner child: its node index. Leaf child: its first segment (hierarchy order).
+    child: [u32; 4],
+    /// Leaf child: its number of segments (≥ 1). Inner child or unused lane: 0.
+    count: [u32; 4],
+}
+
+impl Node {
+    const EMPTY: Node = Node {
+        min_x: Vec4::INFINITY,
+        min_y: Vec4::INFINITY,
+        min_z: Vec4::INFINITY,
+        max_x: Vec4::NEG_INFINITY,
+        max_y: Vec4::NEG_INFINITY,
+        max_z: Vec4::NEG_INFINITY,
+        max_radius_mm: Vec4::ZERO,
+        child: [0; 4],
+        count: [0; 4],
+    };
+
+    /// Squared distances from `p` to the four child boxes (0 inside, +∞ for unused lanes).
+    #[inline(always)]
+    fn distances_sq(&self, p: Vec3) -> Vec4 {
+        let (px, py, pz) = (Vec4::splat(p.x), Vec4::splat(p.y), Vec4::splat(p.z));
+        let dx = (self.min_x - px).max(px - self.max_x).max(Vec4::ZERO);
+        let dy = (self.min_y - py).max(py - self.max_y).max(Vec4::ZERO);
+        let dz = (self.min_z - pz).max(pz - self.max_z).max(Vec4::ZERO);
+        dx * dx + dy * dy + dz * dz
+    }
 }
 
 /// The centerline search structure of an airway.
 #[derive(Clone, Debug)]
 pub(crate) struct CenterlineIndex {
+    /// Root first; empty only for a tree without segments.
     nodes: Vec<Node>,
     segments: Vec<Segment>,
     infos: Vec<SegmentInfo>,
+}
+
+/// A child box under construction.
+struct ChildBox {
+    lo: Vec3,
+    hi: Vec3,
+    max_radius_mm: f32,
 }
 
 /// The best candidate so far.
@@ -99,23 +139,17 @@ struct Best {
     distance_sq: f32,
     canonical: u32,
     t: f32,
+    point_mm: Vec3,
 }
 
-/// Nearest point on a segment to `p`: its parameter `t` in [0, 1] and the squared distance.
-/// Written once and used by both the hierarchy and the brute-force oracle, so both agree bit for
-/// bit; no `mul_add`, so results are the same on every platform.
+/// Nearest point on a segment to `p`: its parameter `t` in [0, 1], the point, and the squared
+/// distance. Written once and used by both the hierarchy and the brute-force oracle, so both
+/// agree bit for bit; no `mul_add`, so results are the same on every platform.
 #[inline]
-fn closest_on_segment(s: &Segment, p: Vec3) -> (f32, f32) {
+fn closest_on_segment(s: &Segment, p: Vec3) -> (f32, Vec3, f32) {
     let t = ((p - s.start_mm).dot(s.delta_mm) * s.inv_length_sq).clamp(0.0, 1.0);
     let q = s.start_mm + s.delta_mm * t;
-    (t, (p - q).length_squared())
-}
-
-/// Squared distance from `p` to a box (0 inside).
-#[inline]
-fn box_distance_sq(node: &Node, p: Vec3) -> f32 {
-    let d = (node.min_mm - p).max(p - node.max_mm).max(Vec3::ZERO);
-    d.length_squared()
+    (t, q, (p - q).length_squared())
 }
 
 /// Inflation of leaf boxes: the computed nearest point `start + delta * t` can fall a few ulps
@@ -167,49 +201,52 @@ impl CenterlineIndex {
             }
         }
         let mut index = Self {
-            nodes: Vec::with_capacity(2 * raw.len() / LEAF_SIZE + 1),
+            nodes: Vec::with_capacity(raw.len() / LEAF_SIZE + 1),
             segments: Vec::with_capacity(raw.len()),
             infos,
         };
         if !raw.is_empty() {
-            let centroids: Vec<Vec3> = raw.iter().map(|s| s.start_mm + s.delta_mm * 0.5).collect();
+            let centroids: Vec<Vec3> = raw
+                .iter()
+                .map(|s| s.start_mm + s.delta_mm * 0.5)
+                .collect();
             let mut order: Vec<u32> = (0..raw.len() as u32).collect();
             index.build_node(&raw, &centroids, &mut order);
         }
         index
     }
 
-    /// Appends the subtree over `items` (canonical indices) and returns its node index.
-    fn build_node(&mut self, raw: &[Segment], centroids: &[Vec3], items: &mut [u32]) -> usize {
-        let node_index = self.nodes.len();
+    /// The inflated box and largest radius of the segments `items` (canonical indices).
+    fn child_box(&self, raw: &[Segment], items: &[u32]) -> ChildBox {
         let (mut lo, mut hi) = (Vec3::INFINITY, Vec3::NEG_INFINITY);
-        let (mut clo, mut chi) = (Vec3::INFINITY, Vec3::NEG_INFINITY);
         let mut max_radius_mm = 0.0_f32;
-        for &i in items.iter() {
+        for &i in items {
             let s = &raw[i as usize];
             let info = &self.infos[i as usize];
-            lo = lo.min(s.start_mm).min(s.start_mm + s.delta_mm);
-            hi = hi.max(s.start_mm).max(s.start_mm + s.delta_mm);
-            clo = clo.min(centroids[i as usize]);
-            chi = chi.max(centroids[i as usize]);
-            max_radius_mm = max_radius_mm
-                .max(info.radius_start_mm)
-                .max(info.radius_end_mm);
+            let end = s.start_mm + s.delta_mm;
+            lo = lo.min(s.start_mm).min(end);
+            hi = hi.max(s.start_mm).max(end);
+            max_radius_mm = max_radius_mm.max(info.radius_start_mm).max(info.radius_end_mm);
         }
-        let margin = box_margin_mm(lo, hi);
-        self.nodes.push(Node {
-            min_mm: lo - Vec3::splat(margin),
-            max_mm: hi + Vec3::splat(margin),
+        let margin = Vec3::splat(box_margin_mm(lo, hi));
+        ChildBox {
+            lo: lo - margin,
+            hi: hi + margin,
             max_radius_mm,
-            first: 0,
-            count: 0,
-        });
-        let extent = chi - clo;
-        if items.len() <= LEAF_SIZE || extent.max_element() <= 0.0 {
-            self.nodes[node_index].first = self.segments.len() as u32;
-            self.nodes[node_index].count = items.len() as u32;
-            self.segments.extend(items.iter().map(|&i| raw[i as usize]));
-            return node_index;
+        }
+    }
+
+    /// Sorts `items` along the widest centroid axis and returns the median split point; `None`
+    /// when all centroids coincide (nothing to split on).
+    fn split(centroids: &[Vec3], items: &mut [u32]) -> Option<usize> {
+        let (mut lo, mut hi) = (Vec3::INFINITY, Vec3::NEG_INFINITY);
+        for &i in items.iter() {
+            lo = lo.min(centroids[i as usize]);
+            hi = hi.max(centroids[i as usize]);
+        }
+        let extent = hi - lo;
+        if items.len() < 2 || extent.max_element() <= 0.0 {
+            return None;
         }
         let axis = if extent.x >= extent.y && extent.x >= extent.z {
             0
@@ -218,26 +255,75 @@ impl CenterlineIndex {
         } else {
             2
         };
-        // Sorting on (centroid, canonical index) makes the split independent of the input order.
+        // Sorting on (centroid, canonical index) makes the split independent of input order.
         items.sort_unstable_by(|&a, &b| {
             centroids[a as usize][axis]
                 .total_cmp(&centroids[b as usize][axis])
                 .then(a.cmp(&b))
         });
-        let (left, right) = items.split_at_mut(items.len() / 2);
-        self.build_node(raw, centroids, left);
-        let right_index = self.build_node(raw, centroids, right);
-        self.nodes[node_index].first = right_index as u32;
-        node_index
+        Some(items.len() / 2)
     }
 
-    /// The best segment for `p` among those `accept`ed; nodes whose box is beyond
-    /// `node_limit_sq(node)` are skipped as well as those beyond the best so far.
+    /// Appends the node over `items` (canonical indices) and its subtree; returns its index.
+    fn build_node(&mut self, raw: &[Segment], centroids: &[Vec3], items: &mut [u32]) -> u32 {
+        let node_index = self.nodes.len();
+        self.nodes.push(Node::EMPTY);
+        // Up to four groups: halves, then halves of halves (a group that cannot be split, or is
+        // already small, stays whole).
+        let mut groups: Vec<&mut [u32]> = Vec::with_capacity(4);
+        match Self::split(centroids, items) {
+            None => groups.push(items),
+            Some(mid) => {
+                let (a, b) = items.split_at_mut(mid);
+                for half in [a, b] {
+                    let mid = if half.len() <= LEAF_SIZE {
+                        None
+                    } else {
+                        Self::split(centroids, half)
+                    };
+                    match mid {
+                        None => groups.push(half),
+                        Some(mid) => {
+                            let (c, d) = half.split_at_mut(mid);
+                            groups.push(c);
+                            groups.push(d);
+                        }
+                    }
+                }
+            }
+        }
+        let mut node = Node::EMPTY;
+        for (lane, group) in groups.into_iter().enumerate() {
+            let b = self.child_box(raw, group);
+            node.min_x[lane] = b.lo.x;
+            node.min_y[lane] = b.lo.y;
+            node.min_z[lane] = b.lo.z;
+            node.max_x[lane] = b.hi.x;
+            node.max_y[lane] = b.hi.y;
+            node.max_z[lane] = b.hi.z;
+            node.max_radius_mm[lane] = b.max_radius_mm;
+            // A group too small to split further, or whose centroids all coincide, is a leaf.
+            let first = centroids[group[0] as usize];
+            let coincide = group.iter().all(|&i| centroids[i as usize] == first);
+            if group.len() <= LEAF_SIZE || coincide {
+                node.child[lane] = self.segments.len() as u32;
+                node.count[lane] = group.len() as u32;
+                self.segments.extend(group.iter().map(|&i| raw[i as usize]));
+            } else {
+                node.child[lane] = self.build_node(raw, centroids, group);
+            }
+        }
+        self.nodes[node_index] = node;
+        node_index as u32
+    }
+
+    /// The best segment for `p` among those `accept`ed. Children whose box is farther than the
+    /// best so far are skipped, and so are those whose distance exceeds `limit_sq` (per lane).
     #[inline]
     fn search(
         &self,
         p: Vec3,
-        node_limit_sq: impl Fn(&Node) -> f32,
+        limit_sq: impl Fn(&Node) -> Vec4,
         accept: impl Fn(&Segment, f32, f32) -> bool,
     ) -> Option<Best> {
         if !p.is_finite() || self.nodes.is_empty() {
@@ -247,10 +333,10 @@ impl CenterlineIndex {
             distance_sq: f32::INFINITY,
             canonical: u32::MAX,
             t: 0.0,
+            point_mm: Vec3::ZERO,
         };
         let mut stack = [(0_u32, 0.0_f32); STACK_DEPTH];
         let mut depth = 1;
-        stack[0] = (0, box_distance_sq(&self.nodes[0], p));
         while depth > 0 {
             depth -= 1;
             let (node_index, node_distance_sq) = stack[depth];
@@ -258,10 +344,40 @@ impl CenterlineIndex {
                 continue;
             }
             let node = &self.nodes[node_index as usize];
-            if node.count > 0 {
-                let first = node.first as usize;
-                for s in &self.segments[first..first + node.count as usize] {
-                    let (t, d2) = closest_on_segment(s, p);
+            let d4 = node.distances_sq(p);
+            let limit = limit_sq(node);
+            // Order the live lanes nearest first (insertion sort of at most four).
+            let mut lanes = [(0.0_f32, 0_usize); 4];
+            let mut live = 0;
+            for lane in 0..4 {
+                let d = d4[lane];
+                if d <= best.distance_sq && d <= limit[lane] {
+                    let mut k = live;
+                    while k > 0 && lanes[k - 1].0 > d {
+                        lanes[k] = lanes[k - 1];
+                        k -= 1;
+                    }
+                    lanes[k] = (d, lane);
+                    live += 1;
+                }
+            }
+            // Leaves now, nearest first, to tighten `best`; inner children go on the stack
+            // farthest first, so the nearest is popped next.
+            let mut inner = [(0_u32, 0.0_f32); 4];
+            let mut inner_count = 0;
+            for &(d, lane) in &lanes[..live] {
+                if d > best.distance_sq {
+                    break;
+                }
+                let count = node.count[lane] as usize;
+                if count == 0 {
+                    inner[inner_count] = (node.child[lane], d);
+                    inner_count += 1;
+                    continue;
+                }
+                let first = node.child[lane] as usize;
+                for s in &self.segments[first..first + count] {
+                    let (t, q, d2) = closest_on_segment(s, p);
                     let better = d2 < best.distance_sq
                         || (d2 == best.distance_sq && s.canonical < best.canonical);
                     if better && accept(s, t, d2) {
@@ -269,43 +385,29 @@ impl CenterlineIndex {
                             distance_sq: d2,
                             canonical: s.canonical,
                             t,
+                            point_mm: q,
                         };
                     }
                 }
-                continue;
             }
-            let left = node_index + 1;
-            let right = node.first;
-            let dl = box_distance_sq(&self.nodes[left as usize], p);
-            let dr = box_distance_sq(&self.nodes[right as usize], p);
-            let ((near, dn), (far, df)) = if dl <= dr {
-                ((left, dl), (right, dr))
-            } else {
-                ((right, dr), (left, dl))
-            };
-            // Push the far child first so the near one is searched first and tightens `best`.
-            for (child, d2) in [(far, df), (near, dn)] {
-                if d2 <= best.distance_sq && d2 <= node_limit_sq(&self.nodes[child as usize]) {
-                    stack[depth] = (child, d2);
-                    depth += 1;
-                }
+            for &entry in inner[..inner_count].iter().rev() {
+                stack[depth] = entry;
+                depth += 1;
             }
         }
         (best.canonical != u32::MAX).then_some(best)
     }
 
-    /// The hit for a chosen segment.
-    fn hit(&self, tree: &AirwayTree, best: Best) -> CenterlineHit {
+    /// The hit for a chosen segment: one look-up of its [`SegmentInfo`], nothing from the tree
+    /// (which would be several dependent memory reads).
+    fn hit(&self, best: Best) -> CenterlineHit {
         let info = &self.infos[best.canonical as usize];
         let t = best.t;
-        let branch = &tree.branches[info.branch as usize];
-        let start = branch.points_mm[info.index as usize];
-        let end = branch.points_mm[info.index as usize + 1];
         CenterlineHit {
             branch: info.branch,
             segment: info.index,
             t,
-            point_mm: start + (end - start) * t,
+            point_mm: best.point_mm,
             distance_mm: best.distance_sq.sqrt(),
             radius_mm: info.radius_start_mm + (info.radius_end_mm - info.radius_start_mm) * t,
             along_mm: info.along_start_mm + info.length_mm * t,
@@ -314,23 +416,23 @@ impl CenterlineIndex {
     }
 
     /// The exact nearest centerline point to `p`; `None` when `p` is not finite.
-    pub(crate) fn nearest(&self, tree: &AirwayTree, p: Vec3) -> Option<CenterlineHit> {
-        self.search(p, |_| f32::INFINITY, |_, _, _| true)
-            .map(|best| self.hit(tree, best))
+    pub(crate) fn nearest(&self, p: Vec3) -> Option<CenterlineHit> {
+        self.search(p, |_| Vec4::INFINITY, |_, _, _| true)
+            .map(|best| self.hit(best))
     }
 
     /// The nearest centerline point whose distance is at most its interpolated radius ×
     /// `radius_factor`.
     pub(crate) fn nearest_within_lumen(
         &self,
-        tree: &AirwayTree,
         p: Vec3,
         radius_factor: f32,
     ) -> Option<CenterlineHit> {
-        // The node limit is loosened by a relative 1e-5 so that interpolation rounding (a radius a
-        // few ulps above the larger end radius) can never prune a segment that would be accepted.
-        let node_limit_sq = |node: &Node| {
-            let r = node.max_radius_mm * radius_factor * (1.0 + 1e-5);
+        // The limit is loosened by a relative 1e-5 so that interpolation rounding (a radius a few
+        // ulps above the larger end radius) can never prune a segment that would be accepted.
+        let scale = radius_factor * (1.0 + 1e-5);
+        let limit_sq = |node: &Node| {
+            let r = node.max_radius_mm * scale;
             r * r
         };
         let accept = |s: &Segment, t: f32, d2: f32| {
@@ -339,8 +441,7 @@ impl CenterlineIndex {
                 * radius_factor;
             d2 <= r * r
         };
-        self.search(p, node_limit_sq, accept)
-            .map(|best| self.hit(tree, best))
+        self.search(p, limit_sq, accept).map(|best| self.hit(best))
     }
 
     /// Number of centerline segments indexed.
@@ -354,7 +455,6 @@ impl CenterlineIndex {
     #[cfg(test)]
     pub(crate) fn brute_force(
         &self,
-        tree: &AirwayTree,
         p: Vec3,
         radius_factor: Option<f32>,
     ) -> Option<CenterlineHit> {
@@ -362,7 +462,7 @@ impl CenterlineIndex {
         by_canonical.sort_by_key(|s| s.canonical);
         let mut best: Option<Best> = None;
         for s in &by_canonical {
-            let (t, d2) = closest_on_segment(s, p);
+            let (t, q, d2) = closest_on_segment(s, p);
             if let Some(factor) = radius_factor {
                 let info = &self.infos[s.canonical as usize];
                 let r = (info.radius_start_mm + (info.radius_end_mm - info.radius_start_mm) * t)
@@ -376,10 +476,11 @@ impl CenterlineIndex {
                     distance_sq: d2,
                     canonical: s.canonical,
                     t,
+                    point_mm: q,
                 });
             }
         }
-        best.map(|b| self.hit(tree, b))
+        best.map(|b| self.hit(b))
     }
 }
 
@@ -436,10 +537,10 @@ mod tests {
                     }
                     _ => random_point(&mut rng, 120.0),
                 };
-                let fast = index.nearest(&tree, p);
+                let fast = index.nearest(p);
                 assert_eq!(
                     fast,
-                    index.brute_force(&tree, p, None),
+                    index.brute_force(p, None),
                     "seed {seed} point {p}"
                 );
                 let hit = fast.expect("finite point");
@@ -451,8 +552,8 @@ mod tests {
                 );
                 for factor in [1.0, 1.25, 3.0] {
                     assert_eq!(
-                        index.nearest_within_lumen(&tree, p, factor),
-                        index.brute_force(&tree, p, Some(factor)),
+                        index.nearest_within_lumen(p, factor),
+                        index.brute_force(p, Some(factor)),
                         "seed {seed} point {p} factor {factor}"
                     );
                 }
@@ -471,7 +572,7 @@ mod tests {
         let axis = (c - a).normalize();
         let side = axis.any_orthonormal_vector();
         let on = a + (c - a) * 0.25;
-        let hit = index.nearest(&tree, on + side * 2.0).expect("finite");
+        let hit = index.nearest(on + side * 2.0).expect("finite");
         assert_eq!((hit.branch, hit.segment), (1, 1));
         assert!((hit.t - 0.25).abs() < 1e-5, "t {}", hit.t);
         assert!(hit.point_mm.distance(on) < 1e-4);
@@ -481,7 +582,7 @@ mod tests {
         assert!((hit.along_mm - (first_len + 0.25 * a.distance(c))).abs() < 1e-4);
         assert!(hit.tangent.distance(axis) < 1e-6);
         // The last point's along equals the branch length.
-        let end = index.nearest(&tree, c).expect("finite");
+        let end = index.nearest(c).expect("finite");
         assert_eq!(end.t, 1.0);
         assert_eq!(end.along_mm, tree.branches[1].length_mm());
     }
@@ -494,7 +595,7 @@ mod tests {
         let tree = small_tree();
         let index = CenterlineIndex::build(&tree);
         let p = Vec3::new(0.0, -10.0, 0.0);
-        let hit = index.nearest(&tree, p).expect("finite");
+        let hit = index.nearest(p).expect("finite");
         assert_eq!((hit.branch, hit.segment, hit.t), (0, 3, 1.0));
         assert_eq!(hit.distance_mm, 10.0);
         assert_eq!(hit.point_mm, Vec3::ZERO);
@@ -503,7 +604,7 @@ mod tests {
             .iter()
             .position(|i| i.branch == 1)
             .expect("RMB segments");
-        let (t, d2) = closest_on_segment(
+        let (t, _, d2) = closest_on_segment(
             index
                 .segments
                 .iter()
@@ -537,7 +638,7 @@ mod tests {
             )],
         };
         let index = CenterlineIndex::build(&tree);
-        let hit = index.nearest(&tree, p0 - Vec3::Z * 4.0).expect("finite");
+        let hit = index.nearest(p0 - Vec3::Z * 4.0).expect("finite");
         assert_eq!((hit.segment, hit.t), (0, 0.0));
         assert_eq!(hit.distance_mm, 4.0);
         assert_eq!(
@@ -546,8 +647,8 @@ mod tests {
             "a zero-length segment takes the branch direction"
         );
         for bad in [Vec3::NAN, Vec3::new(0.0, f32::INFINITY, 0.0)] {
-            assert_eq!(index.nearest(&tree, bad), None);
-            assert_eq!(index.nearest_within_lumen(&tree, bad, 1.0), None);
+            assert_eq!(index.nearest(bad), None);
+            assert_eq!(index.nearest_within_lumen(bad, 1.0), None);
         }
     }
 }
