@@ -5,9 +5,10 @@
 //! every point has exactly one value whichever brick evaluates it. That is what makes the
 //! surfaces of neighbouring bricks meet exactly.
 //!
-//! Work is done per brick (one hash cell, [`BRICK`]³ cubes). Inside a brick the field is first
-//! sampled every second grid point; a coarse cube (2³ fine cubes) is refined only if its corner
-//! signs differ or a corner value is within the field's Lipschitz bound of zero. Refinement is
+//! Work is done per brick ([`BRICK`]³ cubes, 2³ hash cells). Inside a brick the field is first
+//! sampled every second grid point of the cells the surface can reach; a coarse cube (2³ fine
+//! cubes) is refined only if its corner signs differ or a corner value is within the field's
+//! Lipschitz bound of zero. Refinement is
 //! then closed under adjacency: whenever the signs on a face (or edge line) of a refined coarse
 //! cube differ, the coarse cube on the other side is refined too, inside the brick or — by a
 //! request that runs the neighbour again — in the next brick. At the fixed point every cube
@@ -29,8 +30,13 @@ use glam::Vec3;
 use rayon::prelude::*;
 
 use super::MeshError;
-use super::sdf::{BRICK, LumenField, Plan, cell_coords, cell_key};
+use super::sdf::{CELL, LumenField, Plan, cell_coords, cell_key};
 
+/// Grid steps per brick edge: a brick is one unit of parallel work and spans `BRICK / CELL`
+/// hash cells per axis.
+const BRICK: i32 = 8;
+/// Hash cells per brick edge.
+const CELLS: i32 = BRICK / CELL;
 /// Grid points per brick edge (shared faces are evaluated by both bricks, identically).
 const N: usize = BRICK as usize + 1;
 /// Coarse cubes per brick edge.
@@ -225,12 +231,22 @@ fn coarse_bit(c: [i32; 3]) -> u64 {
 /// Extracts the zero set of `field` as a closed, consistently wound triangle mesh.
 pub(crate) fn extract(field: &LumenField) -> Result<RawMesh, MeshError> {
     let mut done: BTreeMap<u64, BrickOut> = BTreeMap::new();
-    let mut jobs: Vec<(u64, u64)> = field
+    let mut brick_keys: Vec<u64> = field
         .cells()
         .iter()
         .filter(|c| c.shell)
-        .map(|c| (c.key, 0))
+        .map(|c| {
+            let k = cell_coords(c.key);
+            cell_key([
+                k[0].div_euclid(CELLS),
+                k[1].div_euclid(CELLS),
+                k[2].div_euclid(CELLS),
+            ])
+        })
         .collect();
+    brick_keys.sort_unstable();
+    brick_keys.dedup();
+    let mut jobs: Vec<(u64, u64)> = brick_keys.into_iter().map(|k| (k, 0)).collect();
     let initial: std::collections::BTreeSet<u64> = jobs.iter().map(|j| j.0).collect();
     let mut stats = MeshStats::default();
     while !jobs.is_empty() {
@@ -342,22 +358,36 @@ fn process_brick(field: &LumenField, key: u64, forced: u64) -> BrickOut {
     let h = field.voxel_mm();
     let b = cell_coords(key);
     let base = [b[0] * BRICK, b[1] * BRICK, b[2] * BRICK];
-    let mut plans: [Option<&Plan>; 8] = [None; 8];
+    // Plans of the cells owning the brick's grid points: local cell index 0..=CELLS per axis
+    // (index CELLS holds only the far faces, owned by the next bricks).
+    const NC: usize = CELLS as usize + 1;
+    let mut plans: [Option<&Plan>; NC * NC * NC] = [None; NC * NC * NC];
+    let mut shell = [false; NC * NC * NC];
     let mut lipschitz = 1.0f32;
-    for (o, slot) in plans.iter_mut().enumerate() {
-        let c = corner(o as u8);
-        *slot = field
-            .cell(cell_key([b[0] + c[0], b[1] + c[1], b[2] + c[2]]))
-            .map(|c| &c.plan);
-        if let Some(p) = slot {
-            lipschitz = lipschitz.max(p.lipschitz);
+    let c0 = [b[0] * CELLS, b[1] * CELLS, b[2] * CELLS];
+    for i in 0..NC {
+        for j in 0..NC {
+            for k in 0..NC {
+                let slot = (i * NC + j) * NC + k;
+                let cell = field.cell(cell_key([
+                    c0[0] + i as i32,
+                    c0[1] + j as i32,
+                    c0[2] + k as i32,
+                ]));
+                if let Some(c) = cell {
+                    plans[slot] = Some(&c.plan);
+                    shell[slot] = c.shell;
+                    lipschitz = lipschitz.max(c.plan.lipschitz);
+                }
+            }
         }
     }
     let amp = field.undulation_amplitude_mm();
-    // A corner value further than `refine_mm` from zero proves that the nearest half of the
-    // coarse cube around it keeps its sign (Lipschitz bound, plus twice the noise amplitude,
-    // plus the error of skipping the noise far from the surface).
-    let refine_mm = lipschitz * 3f32.sqrt() * h + 4.0 * amp + 1e-3 * h;
+    // A corner value further than `refine_mm` from zero proves that the half of the coarse cube
+    // nearest to it keeps its sign (Lipschitz bound over the largest corner distance √3·h, plus
+    // twice the noise amplitude, which is bounded but not Lipschitz-bounded).
+    let refine_mm = lipschitz * 3f32.sqrt() * h + 2.0 * amp + 1e-3 * h;
+    // Beyond this the noise cannot flip a sign or matter to refinement, so it is skipped.
     let noise_band_mm = refine_mm + 2.0 * amp;
 
     let mut val = [f32::NAN; N * N * N];
@@ -365,15 +395,13 @@ fn process_brick(field: &LumenField, key: u64, forced: u64) -> BrickOut {
     let mut eval = |x: i32, y: i32, z: i32, val: &mut [f32; N * N * N]| {
         let i = pidx(x, y, z);
         if val[i].is_nan() {
-            let o = usize::from(x == BRICK)
-                | (usize::from(y == BRICK) << 1)
-                | (usize::from(z == BRICK) << 2);
+            let slot = (((x / CELL) as usize * NC) + (y / CELL) as usize) * NC + (z / CELL) as usize;
             let p = Vec3::new(
                 (base[0] + x) as f32 * h,
                 (base[1] + y) as f32 * h,
                 (base[2] + z) as f32 * h,
             );
-            let mut v = match plans[o] {
+            let mut v = match plans[slot] {
                 Some(plan) => field.eval_plan(plan, p, noise_band_mm).0,
                 None => LumenField::FAR_MM,
             };
@@ -386,24 +414,23 @@ fn process_brick(field: &LumenField, key: u64, forced: u64) -> BrickOut {
         val[i]
     };
 
-    // Coarse sampling and the initial refinement.
-    for x in (0..=BRICK).step_by(2) {
-        for y in (0..=BRICK).step_by(2) {
-            for z in (0..=BRICK).step_by(2) {
-                eval(x, y, z, &mut val);
-            }
-        }
-    }
+    // Coarse sampling of the cells the surface can reach, and the initial refinement.
     let mut refined = forced;
     for cx in 0..COARSE {
         for cy in 0..COARSE {
             for cz in 0..COARSE {
+                let per = CELL / 2;
+                let slot = (((cx / per) as usize * NC) + (cy / per) as usize) * NC
+                    + (cz / per) as usize;
+                if !shell[slot] {
+                    continue;
+                }
                 let mut neg = false;
                 let mut pos = false;
                 let mut near = false;
                 for c in 0..8u8 {
                     let o = corner(c);
-                    let v = val[pidx(2 * (cx + o[0]), 2 * (cy + o[1]), 2 * (cz + o[2]))];
+                    let v = eval(2 * (cx + o[0]), 2 * (cy + o[1]), 2 * (cz + o[2]), &mut val);
                     neg |= v < 0.0;
                     pos |= v >= 0.0;
                     near |= v.abs() <= refine_mm;

@@ -22,10 +22,10 @@
 //! undulation capped at 10 % of the radius each).
 //!
 //! Evaluating every segment at every point would cost O(segments) per point; the field is
-//! instead bucketed in a uniform spatial hash of cubic cells of [`BRICK`] grid steps, each holding
+//! instead bucketed in a uniform spatial hash of cubic cells of [`CELL`] grid steps, each holding
 //! the segments that can influence any point inside it (with margins derived from the blend
-//! radii and modulation bounds, so the result is exact wherever it matters). The same cells are
-//! the bricks the extractor works on.
+//! radii and modulation bounds, so the result is exact wherever it matters). A grid point always
+//! uses the cell that contains it, so its value does not depend on who asks.
 
 use std::f32::consts::PI;
 
@@ -37,8 +37,10 @@ use super::{MeshError, MeshParams};
 use crate::anatomy::AirwayTree;
 use crate::seed;
 
-/// Grid steps (voxels) per edge of a hash cell; a cell is also one unit of extraction work.
-pub(crate) const BRICK: i32 = 8;
+/// Grid steps (voxels) per edge of a hash cell. Small cells keep the segment lists short (a
+/// segment is listed where it can matter anywhere in the cell, so the list grows with the cell's
+/// diagonal); the extractor's bricks span several cells.
+pub(crate) const CELL: i32 = 4;
 
 /// C-ring coverage: the ring fades out between these values of the posterior cosine
 /// `u = (p - c)·posterior / r`; the mid value 0.475 ≈ cos 62° leaves the posterior ≈ 1/3 bare.
@@ -308,6 +310,7 @@ impl LumenField {
 
         // Bounds that make the cell plans exact near the surface.
         let lipschitz_max = segments.iter().map(|s| s.lipschitz).fold(1.0, f32::max);
+        // Values within this of zero are used by the extractor (crossed edges, refinement).
         let band_mm = lipschitz_max * 3f32.sqrt() * h + 4.0 * amplitude_mm;
         for s in &mut segments {
             let mut blend = 0.0f32;
@@ -320,7 +323,12 @@ impl LumenField {
             }
             s.inward_mm += amplitude_mm;
             s.outward_mm = bulge + amplitude_mm;
-            s.reach_mm = s.outward_mm + band_mm + blend + bulge + 2.0 * amplitude_mm + 0.5 * h;
+            // A segment further than this (raw distance) from a point cannot change the field
+            // there by a smooth or hard minimum wherever the value is within `band_mm` of zero,
+            // nor flip its sign anywhere: past `band + blend` a smooth minimum is a plain
+            // minimum, and the second `blend + bulge` keeps a smooth minimum of two values above
+            // the band from dipping below zero.
+            s.reach_mm = band_mm + 2.0 * blend + bulge + 0.5 * h;
         }
 
         let mut field = Self {
@@ -337,6 +345,18 @@ impl LumenField {
         Ok(field)
     }
 
+    #[doc(hidden)]
+    pub fn debug_stats(&self) -> String {
+        let segs: usize = self.cells.iter().map(|c| c.plan.segs.len()).sum();
+        let shell: Vec<&Cell> = self.cells.iter().filter(|c| c.shell).collect();
+        let shell_segs: usize = shell.iter().map(|c| c.plan.segs.len()).sum();
+        let max = self.cells.iter().map(|c| c.plan.segs.len()).max().unwrap_or(0);
+        let groups: usize = shell.iter().map(|c| c.plan.groups.len()).sum();
+        format!("cells {} (shell {}), segs/cell {:.1} (shell {:.1}, max {max}), groups/shell cell {:.1}, segments {}",
+            self.cells.len(), shell.len(), segs as f64 / self.cells.len() as f64,
+            shell_segs as f64 / shell.len() as f64, groups as f64 / shell.len() as f64, self.segments.len())
+    }
+
     /// Grid spacing the field's cells were built for, mm.
     pub fn voxel_mm(&self) -> f32 {
         self.voxel_mm
@@ -344,7 +364,7 @@ impl LumenField {
 
     /// Edge of one hash cell, mm.
     pub(crate) fn cell_mm(&self) -> f32 {
-        self.voxel_mm * BRICK as f32
+        self.voxel_mm * CELL as f32
     }
 
     /// Amplitude of the mucosal undulation actually used, mm (0 when off).

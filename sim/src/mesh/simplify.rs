@@ -22,9 +22,6 @@
 //! seams. Regions are processed in key order with a deterministic priority order (cost, then
 //! vertex ids), so the result does not depend on the thread count.
 
-use std::cmp::Reverse;
-use std::collections::BinaryHeap;
-
 use glam::{DVec3, Vec3};
 use rayon::prelude::*;
 
@@ -225,7 +222,11 @@ struct RegionOut {
     merged: Vec<(u32, Quadric, f64)>,
 }
 
-/// Sequential quadric-error simplification of one region with its frozen seam vertices.
+/// Quadric-error simplification of one region with its frozen seam vertices.
+///
+/// Rather than a priority queue (several times slower here), a few sweeps over the vertices in
+/// index order with a rising error threshold: a vertex next to a collapse waits for the next
+/// sweep, which approximates cheapest-first order (as in Sp4cerat's fast quadric simplifier).
 #[expect(clippy::too_many_arguments, reason = "one call site; the pieces are the shared mesh")]
 fn simplify_region(
     positions: &[Vec3],
@@ -237,7 +238,6 @@ fn simplify_region(
     settings: Settings,
     all_tris: &[[u32; 3]],
 ) -> RegionOut {
-    // Local numbering: vertices in ascending global id.
     let mut global: Vec<u32> = region_tris
         .iter()
         .flat_map(|&t| all_tris[t as usize])
@@ -247,8 +247,11 @@ fn simplify_region(
     let local = |g: u32| global.binary_search(&g).unwrap_or(usize::MAX) as u32;
     let n = global.len();
     let pos: Vec<Vec3> = global.iter().map(|&g| positions[g as usize]).collect();
+    let pos_d: Vec<DVec3> = pos.iter().map(|p| p.as_dvec3()).collect();
     let mut q: Vec<Quadric> = global.iter().map(|&g| quadrics[g as usize]).collect();
     let mut w: Vec<f64> = global.iter().map(|&g| weights[g as usize]).collect();
+    // Each vertex's own quadric error at its own position (it never moves).
+    let mut own: Vec<f64> = (0..n).map(|v| eval(&q[v], pos_d[v])).collect();
     let tol2: Vec<f64> = global
         .iter()
         .map(|&g| f64::from(tolerance_mm[g as usize]).powi(2))
@@ -272,162 +275,137 @@ fn simplify_region(
         }
     }
     let mut alive = vec![true; n];
-    let mut version = vec![0u32; n];
-    let max_edge2 = settings.max_edge_mm * settings.max_edge_mm;
-
-    // Cost of collapsing `from` into `to` (the survivor keeps its position).
-    let cost = |q: &[Quadric], w: &[f64], from: usize, to: usize| -> f64 {
-        let mut sum = q[from];
-        add(&mut sum, &q[to]);
-        let ws = w[from] + w[to];
-        if ws > 0.0 {
-            eval(&sum, pos[to].as_dvec3()) / ws
-        } else {
-            0.0
-        }
-    };
-    // Best direction for edge (a, b): Some((cost, from, to)) within tolerance.
-    let best = |q: &[Quadric], w: &[f64], a: usize, b: usize| -> Option<(f64, usize, usize)> {
-        let limit = tol2[a].min(tol2[b]);
-        let mut pick: Option<(f64, usize, usize)> = None;
-        // Seam vertices have triangles in other regions, so their fans (and the link condition)
-        // are only known in full for vertices of this region alone: both ends must be free.
-        if frozen[a] || frozen[b] {
-            return None;
-        }
-        for (from, to) in [(a, b), (b, a)] {
-            let c = cost(q, w, from, to);
-            if c <= limit && pick.is_none_or(|p| c < p.0) {
-                pick = Some((c, from, to));
-            }
-        }
-        pick
-    };
-
-    type Entry = Reverse<(u64, u32, u32, u32, u32)>;
-    let mut heap: BinaryHeap<Entry> = BinaryHeap::new();
-    let push = |heap: &mut BinaryHeap<Entry>, version: &[u32], c: (f64, usize, usize)| {
-        let (cost, from, to) = c;
-        heap.push(Reverse((
-            cost.to_bits(),
-            from as u32,
-            to as u32,
-            version[from],
-            version[to],
-        )));
-    };
-    for t in &tris {
-        for k in 0..3 {
-            let (a, b) = (t[k] as usize, t[(k + 1) % 3] as usize);
-            if a < b
-                && let Some(c) = best(&q, &w, a, b)
-            {
-                push(&mut heap, &version, c);
-            }
-        }
-    }
-
-    let neighbours = |vtris: &[Vec<u32>], tris: &[[u32; 3]], v: usize, out: &mut Vec<u32>| {
-        out.clear();
-        for &t in &vtris[v] {
-            for &x in &tris[t as usize] {
-                if x as usize != v {
-                    out.push(x);
-                }
-            }
-        }
-        out.sort_unstable();
-        out.dedup();
-    };
-    let mut nu = Vec::new();
-    let mut nv = Vec::new();
+    let mut dirty = vec![false; n];
     let mut removed = Vec::new();
     let mut touched = vec![false; n];
-    while let Some(Reverse((_, from, to, vf, vt))) = heap.pop() {
-        let (from, to) = (from as usize, to as usize);
-        if !alive[from] || !alive[to] || version[from] != vf || version[to] != vt {
-            continue;
-        }
-        // The edge must still exist and satisfy the link condition.
-        neighbours(&vtris, &tris, from, &mut nv);
-        if nv.binary_search(&(to as u32)).is_err() {
-            continue;
-        }
-        neighbours(&vtris, &tris, to, &mut nu);
-        let common = nv.iter().filter(|x| nu.binary_search(x).is_ok()).count();
-        let shared_tris = vtris[from]
-            .iter()
-            .filter(|&&t| tris[t as usize].contains(&(to as u32)))
-            .count();
-        if common != 2 || shared_tris != 2 {
-            continue;
-        }
-        // Geometry of the triangles that move.
-        let p_to = pos[to];
-        let mut fan = Vec3::ZERO;
-        let mut worst_old = 1.0f32;
-        for &t in &vtris[from] {
-            let [a, b, c] = tris[t as usize].map(|i| pos[i as usize]);
-            fan += (b - a).cross(c - a);
-            worst_old = worst_old.min(quality(a, b, c));
-        }
-        let fan = fan.normalize_or_zero();
-        let min_quality = worst_old.min(0.15);
-        let mut ok = true;
-        for &t in &vtris[from] {
+    let max_edge2 = settings.max_edge_mm * settings.max_edge_mm;
+
+    // The neighbours of `v` in a closed oriented fan: the vertex after `v` in each triangle.
+    fn ring(vtris: &[Vec<u32>], tris: &[[u32; 3]], v: usize, out: &mut Vec<u32>) {
+        out.clear();
+        for &t in &vtris[v] {
             let tri = tris[t as usize];
-            if tri.contains(&(to as u32)) {
+            let k = if tri[0] as usize == v {
+                1
+            } else if tri[1] as usize == v {
+                2
+            } else {
+                0
+            };
+            out.push(tri[k]);
+        }
+    }
+    let mut nv: Vec<u32> = Vec::new();
+    let mut nu: Vec<u32> = Vec::new();
+    let mut cands: Vec<(f64, u32)> = Vec::new();
+    // Error thresholds of the sweeps, as fractions of the tolerance squared.
+    const SCHEDULE: [f64; 7] = [1.0 / 64.0, 1.0 / 16.0, 0.25, 1.0, 1.0, 1.0, 1.0];
+    // A vertex that found no collapse at the full threshold is settled until its fan changes.
+    let mut settled = vec![false; n];
+    for (pass, &fraction) in SCHEDULE.iter().enumerate() {
+        dirty.iter_mut().for_each(|d| *d = false);
+        let mut collapses = 0usize;
+        for v in 0..n {
+            if !alive[v] || frozen[v] || dirty[v] || settled[v] {
                 continue;
             }
-            let old = tri.map(|i| pos[i as usize]);
-            let new = tri.map(|i| if i as usize == from { p_to } else { pos[i as usize] });
-            let n_old = (old[1] - old[0]).cross(old[2] - old[0]);
-            let n_new = (new[1] - new[0]).cross(new[2] - new[0]);
-            let n_new_unit = n_new.normalize_or_zero();
-            if n_new.dot(n_old) <= 0.0
-                || n_new_unit.dot(fan) < std::f32::consts::FRAC_1_SQRT_2
-                || quality(new[0], new[1], new[2]) < min_quality
-                || (0..3).any(|k| new[k].distance_squared(new[(k + 1) % 3]) > max_edge2)
-            {
-                ok = false;
-                break;
-            }
-        }
-        if !ok {
-            continue;
-        }
-        // Collapse.
-        let from_tris = std::mem::take(&mut vtris[from]);
-        for t in from_tris {
-            let tri = &mut tris[t as usize];
-            if tri.contains(&(to as u32)) {
-                tri_alive[t as usize] = false;
-                for &x in tri.iter() {
-                    if x as usize != from {
-                        vtris[x as usize].retain(|&y| y != t);
-                    }
+            ring(&vtris, &tris, v, &mut nv);
+            cands.clear();
+            let mut waiting = false;
+            for &u in &nv {
+                let u = u as usize;
+                if frozen[u] || dirty[u] {
+                    waiting |= dirty[u];
+                    continue;
                 }
-            } else {
-                for x in tri.iter_mut() {
-                    if *x as usize == from {
-                        *x = to as u32;
-                    }
+                let ws = w[v] + w[u];
+                let c = if ws > 0.0 { (eval(&q[v], pos_d[u]) + own[u]) / ws } else { 0.0 };
+                if c <= fraction * tol2[v].min(tol2[u]) {
+                    cands.push((c, u as u32));
                 }
-                vtris[to].push(t);
             }
+            if cands.is_empty() {
+                settled[v] = fraction >= 1.0 && !waiting;
+                continue;
+            }
+            cands.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            let mut done = None;
+            for &(_, u) in cands.iter().take(2) {
+                let u = u as usize;
+                ring(&vtris, &tris, u, &mut nu);
+                let common = nv.iter().filter(|x| nu.contains(x)).count();
+                if common != 2 {
+                    continue;
+                }
+                let p_to = pos[u];
+                let mut fan = Vec3::ZERO;
+                let mut worst_old = 1.0f32;
+                for &t in &vtris[v] {
+                    let [a, b, c] = tris[t as usize].map(|i| pos[i as usize]);
+                    fan += (b - a).cross(c - a);
+                    worst_old = worst_old.min(quality(a, b, c));
+                }
+                let fan = fan.normalize_or_zero();
+                let min_quality = worst_old.min(0.15);
+                let ok = vtris[v].iter().all(|&t| {
+                    let tri = tris[t as usize];
+                    if tri.contains(&(u as u32)) {
+                        return true;
+                    }
+                    let old = tri.map(|i| pos[i as usize]);
+                    let new = tri.map(|i| if i as usize == v { p_to } else { pos[i as usize] });
+                    let n_old = (old[1] - old[0]).cross(old[2] - old[0]);
+                    let n_new = (new[1] - new[0]).cross(new[2] - new[0]);
+                    n_new.dot(n_old) > 0.0
+                        && n_new.normalize_or_zero().dot(fan) >= std::f32::consts::FRAC_1_SQRT_2
+                        && quality(new[0], new[1], new[2]) >= min_quality
+                        && (0..3).all(|k| new[k].distance_squared(new[(k + 1) % 3]) <= max_edge2)
+                });
+                if ok {
+                    done = Some(u);
+                    break;
+                }
+            }
+            let Some(u) = done else {
+                settled[v] = fraction >= 1.0 && !waiting;
+                continue;
+            };
+            let from_tris = std::mem::take(&mut vtris[v]);
+            for t in from_tris {
+                let tri = &mut tris[t as usize];
+                if tri.contains(&(u as u32)) {
+                    tri_alive[t as usize] = false;
+                    for &x in tri.iter() {
+                        if x as usize != v {
+                            vtris[x as usize].retain(|&y| y != t);
+                        }
+                    }
+                } else {
+                    for x in tri.iter_mut() {
+                        if *x as usize == v {
+                            *x = u as u32;
+                        }
+                    }
+                    vtris[u].push(t);
+                }
+            }
+            let qv = q[v];
+            add(&mut q[u], &qv);
+            w[u] += w[v];
+            own[u] = eval(&q[u], pos_d[u]);
+            alive[v] = false;
+            removed.push(global[v]);
+            touched[u] = true;
+            dirty[u] = true;
+            settled[u] = false;
+            for &x in &nv {
+                dirty[x as usize] = true;
+                settled[x as usize] = false;
+            }
+            collapses += 1;
         }
-        let qf = q[from];
-        add(&mut q[to], &qf);
-        w[to] += w[from];
-        alive[from] = false;
-        removed.push(global[from]);
-        touched[to] = true;
-        version[to] += 1;
-        neighbours(&vtris, &tris, to, &mut nu);
-        for &x in &nu {
-            if let Some(c) = best(&q, &w, to, x as usize) {
-                push(&mut heap, &version, c);
-            }
+        if collapses == 0 && pass >= 3 {
+            break;
         }
     }
     let out_tris = tris
