@@ -9,6 +9,30 @@
 //! - [`GpuContext`] opens a device without a window, or says [`GpuError::NoAdapter`];
 //! - [`GpuRenderer`] uploads a scene once and renders one pose or a batch of poses per submit
 //!   into the CPU renderer's [`Frame`](crate::render::Frame).
+//!
+//! ```
+//! use bronchosim::camera::Camera;
+//! use bronchosim::gpu::{GpuContext, GpuError, GpuRenderer, GpuScene};
+//! use bronchosim::pose::Pose;
+//! use bronchosim::raycast::shapes::closed_cylinder;
+//! use bronchosim::render::{Appearance, Channels, MucosaTexture, Scene};
+//! use glam::Vec3;
+//!
+//! let context = match GpuContext::new() {
+//!     Ok(context) => context,
+//!     // No GPU and no lavapipe: a caller would fall back to the CPU renderer here.
+//!     Err(GpuError::NoAdapter { reason }) => return Ok(eprintln!("no adapter: {reason}")),
+//!     Err(other) => return Err(other.into()),
+//! };
+//! let scene = Scene::new(closed_cylinder(8.0, 80.0, 64, 40, 0), Appearance::default(), MucosaTexture::flat())?;
+//! let gpu_scene = GpuScene::new(&context, &scene)?; // upload once
+//! let camera = Camera::default_bronchoscope().scaled(64, 64)?;
+//! let mut renderer = GpuRenderer::new(&context, &gpu_scene, &camera)?;
+//! let pose = Pose::looking(Vec3::new(0.0, 0.0, 5.0), Vec3::Z, Vec3::Y).expect("valid");
+//! let frame = renderer.render(&pose, Channels::ALL)?;
+//! assert!(frame.depth_mm[32 * 64 + 32] > 70.0); // the far cap, straight ahead
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
 
 mod device;
 mod render;

@@ -353,3 +353,58 @@ fn an_invalid_camera_is_an_error_not_a_panic() {
     let err = GpuRenderer::new(context, &gpu_scene, &camera).expect_err("rejected");
     assert!(matches!(err, GpuError::Camera(_)), "{err}");
 }
+
+/// A grown airway: the central tree of seed 7 (airways down to 4 mm), meshed at 0.75 mm.
+fn airway_scene() -> (crate::anatomy::AirwayTree, Scene) {
+    use crate::anatomy::{TreeParams, grow};
+    use crate::mesh::{self, MeshParams};
+    let params = TreeParams {
+        min_diameter_mm: 4.0,
+        max_generation: 8,
+        ..TreeParams::adult()
+    };
+    let tree = grow(&params, 7).expect("grows");
+    let mesh_params = MeshParams {
+        voxel_mm: 0.75,
+        ..MeshParams::default()
+    };
+    let mesh = mesh::build(&tree, &mesh_params).expect("meshes");
+    let texture = MucosaTexture::bake(7, &TextureParams::default()).expect("bakes");
+    let scene = Scene::new(mesh, Appearance::default(), texture)
+        .expect("valid scene")
+        .with_cartilage_from_tree(&tree);
+    (tree, scene)
+}
+
+/// Poses on the centerlines of the trachea and main bronchi, looking down them.
+fn airway_poses(tree: &crate::anatomy::AirwayTree) -> Vec<Pose> {
+    let mut poses = Vec::new();
+    for (name, share) in [
+        ("Trachea", 0.5),
+        ("Trachea", 0.8),
+        ("RMB", 0.3),
+        ("LMB", 0.5),
+    ] {
+        let branch = tree.branch_by_name(name).expect("named branch");
+        let k = ((branch.points_mm.len() - 2) as f32 * share) as usize;
+        let eye = branch.points_mm[k];
+        let forward = branch.points_mm[k + 1] - eye;
+        // Image "down" towards posterior (LPS +y), as a bronchoscopist holds the scope.
+        poses.push(Pose::looking(eye, forward, Vec3::Y).expect("valid pose"));
+    }
+    poses
+}
+
+#[test]
+fn parity_in_a_grown_airway() {
+    if context().is_none() {
+        return;
+    }
+    let (tree, scene) = airway_scene();
+    let frames = assert_parity(&scene, &bronchoscope(128, 128), &airway_poses(&tree));
+    // Looking down the trachea shows the carina and both main bronchi.
+    let mut ids: Vec<u16> = frames.iter().flat_map(|f| f.branch_ids.clone()).collect();
+    ids.sort_unstable();
+    ids.dedup();
+    assert!(ids.len() >= 3, "branches in view: {ids:?}");
+}
