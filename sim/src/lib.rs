@@ -12,6 +12,8 @@
 //!
 
 pub mod anatomy;
+pub mod artifacts;
+pub mod flight;
 pub mod mesh;
 pub mod pose;
 pub mod seed;
