@@ -235,7 +235,9 @@ impl ArtifactEvent {
                 });
             }
             let written = format!("{region:?}");
-            let in_unit = region.iter().all(|x| x.is_finite() && (0.0..=1.0).contains(x));
+            let in_unit = region
+                .iter()
+                .all(|x| x.is_finite() && (0.0..=1.0).contains(x));
             let [u0, v0, u1, v1] = region;
             if !in_unit || u0 >= u1 || v0 >= v1 {
                 return Err(invalid(
@@ -269,9 +271,8 @@ mod tests {
 
     fn field_of(err: ArtifactSpecError) -> String {
         match err {
-            ArtifactSpecError::Invalid { field, .. } | ArtifactSpecError::Conflict { field, .. } => {
-                field
-            }
+            ArtifactSpecError::Invalid { field, .. }
+            | ArtifactSpecError::Conflict { field, .. } => field,
         }
     }
 
@@ -306,7 +307,11 @@ mod tests {
         let mut e = ArtifactEvent::scripted(ArtifactKind::Mucus, 0.0, 1.0);
         e.region = Some([0.1, 0.2, 0.6, 0.9]);
         e.validate().expect("good region");
-        for bad in [[0.5, 0.2, 0.4, 0.9], [0.1, 0.2, 1.5, 0.9], [0.1, f64::NAN, 0.6, 0.9]] {
+        for bad in [
+            [0.5, 0.2, 0.4, 0.9],
+            [0.1, 0.2, 1.5, 0.9],
+            [0.1, f64::NAN, 0.6, 0.9],
+        ] {
             e.region = Some(bad);
             assert_eq!(field_of(e.validate().expect_err("bad region")), "region");
         }

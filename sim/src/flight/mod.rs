@@ -14,6 +14,6 @@
 mod spec;
 
 pub use spec::{
-    Breathing, defaults, FlightKind, FlightSpec, FlightSpecError, Pause, SurveyDepth, WallEvent,
-    WallEventKind, Withdrawal, is_branch_name,
+    Breathing, FlightKind, FlightSpec, FlightSpecError, Pause, SurveyDepth, WallEvent,
+    WallEventKind, Withdrawal, defaults, is_branch_name,
 };

@@ -540,7 +540,11 @@ impl FlightSpec {
                 ));
             }
             if !is_branch_name(&w.to) {
-                return Err(invalid(at("to"), format!("{:?}", w.to), BRANCH_NAMES_ALLOWED));
+                return Err(invalid(
+                    at("to"),
+                    format!("{:?}", w.to),
+                    BRANCH_NAMES_ALLOWED,
+                ));
             }
             positive(&at("speed_mm_per_s"), w.speed_mm_per_s, 100.0)?;
             branch_list(&at("then"), &w.then)?;
@@ -566,8 +570,18 @@ impl FlightSpec {
                 range(&at("side_deg"), side, 0.0, 360.0)?;
             }
         }
-        range("breathing.amplitude_mm", self.breathing.amplitude_mm, 0.0, 20.0)?;
-        range("breathing.rate_per_min", self.breathing.rate_per_min, 4.0, 40.0)?;
+        range(
+            "breathing.amplitude_mm",
+            self.breathing.amplitude_mm,
+            0.0,
+            20.0,
+        )?;
+        range(
+            "breathing.rate_per_min",
+            self.breathing.rate_per_min,
+            4.0,
+            40.0,
+        )?;
         Ok(())
     }
 
@@ -621,10 +635,14 @@ mod tests {
 
     #[test]
     fn branch_name_grammar() {
-        for ok in ["Trachea", "RMB", "LUL-UD", "Lingula", "RB10", "LB1+2", "LB1+2c", "RB9a"] {
+        for ok in [
+            "Trachea", "RMB", "LUL-UD", "Lingula", "RB10", "LB1+2", "LB1+2c", "RB9a",
+        ] {
             assert!(is_branch_name(ok), "{ok}");
         }
-        for bad in ["", "trachea", "RB11", "RB1d", "RB1aa", "RMBa", "LB1", "LB2", " RMB"] {
+        for bad in [
+            "", "trachea", "RB11", "RB1d", "RB1aa", "RMBa", "LB1", "LB2", " RMB",
+        ] {
             assert!(!is_branch_name(bad), "{bad:?}");
         }
     }
@@ -641,15 +659,22 @@ mod tests {
 
     #[test]
     fn route_errors_name_the_entry() {
-        let err = route(&["Trachea", "RMB", "RBX"]).validate().expect_err("bad");
+        let err = route(&["Trachea", "RMB", "RBX"])
+            .validate()
+            .expect_err("bad");
         assert_eq!(field_of(err), "route[2]");
-        let err = route(&["Trachea", "Trachea"]).validate().expect_err("twice");
+        let err = route(&["Trachea", "Trachea"])
+            .validate()
+            .expect_err("twice");
         assert_eq!(field_of(err), "route[1]");
         let err = route(&[]).validate().expect_err("empty");
         assert_eq!(field_of(err), "route");
         let mut f = route(&["Trachea"]);
         f.survey_depth = Some(SurveyDepth::Lobar);
-        assert_eq!(field_of(f.validate().expect_err("survey field")), "survey_depth");
+        assert_eq!(
+            field_of(f.validate().expect_err("survey field")),
+            "survey_depth"
+        );
     }
 
     #[test]
@@ -659,14 +684,20 @@ mod tests {
         assert_eq!(field_of(f.validate().expect_err("route")), "route");
         let mut f = FlightSpec::new(FlightKind::Survey);
         f.survey_lobes = Some(vec![Lobe::RUL, Lobe::RUL]);
-        assert_eq!(field_of(f.validate().expect_err("twice")), "survey_lobes[1]");
+        assert_eq!(
+            field_of(f.validate().expect_err("twice")),
+            "survey_lobes[1]"
+        );
     }
 
     #[test]
     fn ranges_and_conflicts() {
         let mut f = route(&["Trachea"]);
         f.tremor_amplitude_mm = 4.0;
-        assert_eq!(field_of(f.validate().expect_err("tremor")), "tremor_amplitude_mm");
+        assert_eq!(
+            field_of(f.validate().expect_err("tremor")),
+            "tremor_amplitude_mm"
+        );
         let mut f = route(&["Trachea"]);
         f.insertion_speed_mm_per_s = f64::NAN;
         assert_eq!(

@@ -1,0 +1,397 @@
+//! The `[camera]` section: a named lens preset or explicit intrinsics, resolution, fps, range.
+//!
+//! It resolves to [`CameraIntrinsics`], which has exactly the fields of `camera.json` (DESIGN.md)
+//! so that it converts one-to-one into the simulator's camera type.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::Problem;
+
+/// A lens distortion model, as written in files.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CameraModel {
+    /// OpenCV radial-tangential: distortion `[k1, k2, p1, p2, k3]`.
+    Opencv,
+    /// OpenCV fisheye (Kannala–Brandt): distortion `[k1, k2, k3, k4]`.
+    Fisheye,
+}
+
+impl CameraModel {
+    /// How many distortion coefficients the model takes.
+    pub fn distortion_len(self) -> usize {
+        match self {
+            CameraModel::Opencv => 5,
+            CameraModel::Fisheye => 4,
+        }
+    }
+}
+
+/// A fully resolved camera in the `camera.json` form: model, size, intrinsics in pixels
+/// (OpenCV's pixel-centre convention), distortion, frame rate and depth range.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraIntrinsics {
+    /// The distortion model.
+    pub model: CameraModel,
+    /// Image width, pixels.
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+    /// Focal length along u, pixels.
+    pub fx: f64,
+    /// Focal length along v, pixels.
+    pub fy: f64,
+    /// Principal point u, pixels.
+    pub cx: f64,
+    /// Principal point v, pixels.
+    pub cy: f64,
+    /// Distortion coefficients for `model`.
+    pub distortion: Vec<f64>,
+    /// Frames per second.
+    pub fps: f64,
+    /// Near clipping distance along the optical axis, millimetres.
+    pub near_mm: f64,
+    /// Far clipping distance along the optical axis, millimetres.
+    pub far_mm: f64,
+}
+
+impl CameraIntrinsics {
+    /// The `bronchoscope` preset: the real bronchoscope calibration of REFERENCE.md (SIRGLab
+    /// `lung.yaml`) at its native 480×480, fx = fy = 440, OpenCV k1 = 0.024, k2 = −0.32, 15 fps,
+    /// seeing from 0.1 mm to 250 mm. The same values as the simulator's camera preset.
+    pub fn bronchoscope_480() -> Self {
+        Self {
+            model: CameraModel::Opencv,
+            width: 480,
+            height: 480,
+            fx: 440.0,
+            fy: 440.0,
+            cx: 239.5,
+            cy: 239.5,
+            distortion: vec![0.024, -0.32, 0.0, 0.0, 0.0],
+            fps: 15.0,
+            near_mm: 0.1,
+            far_mm: 250.0,
+        }
+    }
+
+    /// The same lens at another resolution: focal lengths scale with the size and the principal
+    /// point keeps its place on the sensor (`c' = (c + 0.5)·s − 0.5` with pixel centres at
+    /// integers). Distortion acts on normalised coordinates and is unchanged.
+    pub fn scaled(&self, width: u32, height: u32) -> Self {
+        let sx = f64::from(width) / f64::from(self.width.max(1));
+        let sy = f64::from(height) / f64::from(self.height.max(1));
+        Self {
+            width,
+            height,
+            fx: self.fx * sx,
+            fy: self.fy * sy,
+            cx: (self.cx + 0.5) * sx - 0.5,
+            cy: (self.cy + 0.5) * sy - 0.5,
+            ..self.clone()
+        }
+    }
+}
+
+/// The presets `[camera] preset` accepts.
+const PRESETS: &str = "bronchoscope";
+/// The default resolution, the simulator's default camera (the bronchoscope preset at 256×256).
+const DEFAULT_SIZE_PX: u32 = 256;
+/// Smallest and largest image side, pixels.
+const SIDE_PX: (u32, u32) = (16, 8192);
+
+/// The `[camera]` section as written. Either `preset` (default `bronchoscope`) or explicit
+/// intrinsics (`model`, `fx`, `fy`, `cx`, `cy`, `distortion` with the `width` and `height` they
+/// are calibrated at); `width`/`height`, `fps`, `near_mm` and `far_mm` override either.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CameraSpec {
+    /// A named lens: `bronchoscope`. Not with explicit intrinsics.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub preset: Option<String>,
+    /// Distortion model of explicit intrinsics: `opencv` or `fisheye`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model: Option<CameraModel>,
+    /// Focal length along u, pixels at `width`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fx: Option<f64>,
+    /// Focal length along v, pixels at `height`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fy: Option<f64>,
+    /// Principal point u, pixels (pixel centres at integers).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cx: Option<f64>,
+    /// Principal point v, pixels.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cy: Option<f64>,
+    /// Distortion coefficients: opencv `[k1, k2, p1, p2, k3]`, fisheye `[k1, k2, k3, k4]`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub distortion: Option<Vec<f64>>,
+    /// Image width, pixels: a preset is scaled to it; explicit intrinsics are calibrated at it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub width: Option<u32>,
+    /// Image height, pixels (given together with `width`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub height: Option<u32>,
+    /// Frames per second (default 15, the real bronchoscope's).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fps: Option<f64>,
+    /// Near clipping distance, millimetres (default 0.1).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub near_mm: Option<f64>,
+    /// Far clipping distance, millimetres (default 250).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub far_mm: Option<f64>,
+}
+
+fn out_of_range(field: &str, value: impl ToString, allowed: impl Into<String>) -> Problem {
+    Problem::OutOfRange {
+        field: format!("camera.{field}"),
+        value: value.to_string(),
+        allowed: allowed.into(),
+    }
+}
+
+/// `0 < v <= hi`, and finite.
+fn positive(field: &str, v: f64, hi: f64) -> Result<(), Problem> {
+    if v.is_finite() && v > 0.0 && v <= hi {
+        Ok(())
+    } else {
+        Err(out_of_range(field, v, format!("above 0, up to {hi}")))
+    }
+}
+
+impl CameraSpec {
+    /// Whether nothing is set (the bronchoscope preset at 256×256), so that writing can leave
+    /// the section out.
+    pub fn is_default(&self) -> bool {
+        *self == CameraSpec::default()
+    }
+
+    /// Whether any explicit intrinsic is given.
+    fn has_intrinsics(&self) -> bool {
+        self.model.is_some()
+            || self.fx.is_some()
+            || self.fy.is_some()
+            || self.cx.is_some()
+            || self.cy.is_some()
+            || self.distortion.is_some()
+    }
+
+    /// Checks the section and gives the camera it describes at its own resolution.
+    pub fn resolve(&self) -> Result<CameraIntrinsics, Problem> {
+        let size = match (self.width, self.height) {
+            (Some(w), Some(h)) => Some((w, h)),
+            (None, None) => None,
+            (Some(_), None) | (None, Some(_)) => {
+                let missing = if self.width.is_none() {
+                    "width"
+                } else {
+                    "height"
+                };
+                return Err(Problem::MissingKey {
+                    field: format!("camera.{missing}"),
+                    hint: "give `width` and `height` together".to_owned(),
+                });
+            }
+        };
+        if let Some((w, h)) = size {
+            for (field, v) in [("width", w), ("height", h)] {
+                if !(SIDE_PX.0..=SIDE_PX.1).contains(&v) {
+                    return Err(out_of_range(
+                        field,
+                        v,
+                        format!("{} to {} pixels", SIDE_PX.0, SIDE_PX.1),
+                    ));
+                }
+            }
+        }
+        let mut camera = if self.has_intrinsics() {
+            self.explicit(size)?
+        } else {
+            let preset = self.preset.as_deref().unwrap_or(PRESETS);
+            if preset != "bronchoscope" {
+                return Err(out_of_range("preset", format!("{preset:?}"), PRESETS));
+            }
+            let (w, h) = size.unwrap_or((DEFAULT_SIZE_PX, DEFAULT_SIZE_PX));
+            CameraIntrinsics::bronchoscope_480().scaled(w, h)
+        };
+        if let Some(fps) = self.fps {
+            positive("fps", fps, 240.0)?;
+            camera.fps = fps;
+        }
+        if let Some(near_mm) = self.near_mm {
+            positive("near_mm", near_mm, 100.0)?;
+            camera.near_mm = near_mm;
+        }
+        if let Some(far_mm) = self.far_mm {
+            positive("far_mm", far_mm, 10_000.0)?;
+            camera.far_mm = far_mm;
+        }
+        if camera.far_mm <= camera.near_mm {
+            let field = if self.far_mm.is_some() {
+                "far_mm"
+            } else {
+                "near_mm"
+            };
+            return Err(out_of_range(
+                field,
+                if self.far_mm.is_some() {
+                    camera.far_mm
+                } else {
+                    camera.near_mm
+                },
+                format!(
+                    "near_mm below far_mm (here near {} mm, far {} mm)",
+                    camera.near_mm, camera.far_mm
+                ),
+            ));
+        }
+        Ok(camera)
+    }
+
+    /// Explicit intrinsics: every one of them, and no preset.
+    fn explicit(&self, size: Option<(u32, u32)>) -> Result<CameraIntrinsics, Problem> {
+        if self.preset.is_some() {
+            return Err(Problem::Conflict {
+                field: "camera.preset".to_owned(),
+                other: "camera.model".to_owned(),
+                reason: "give a preset or explicit intrinsics, not both".to_owned(),
+            });
+        }
+        let need = "explicit intrinsics need model, fx, fy, cx, cy, distortion, width and \
+                    height (or use preset = \"bronchoscope\")";
+        let missing = |field: &str| Problem::MissingKey {
+            field: format!("camera.{field}"),
+            hint: need.to_owned(),
+        };
+        let model = self.model.ok_or_else(|| missing("model"))?;
+        let fx = self.fx.ok_or_else(|| missing("fx"))?;
+        let fy = self.fy.ok_or_else(|| missing("fy"))?;
+        let cx = self.cx.ok_or_else(|| missing("cx"))?;
+        let cy = self.cy.ok_or_else(|| missing("cy"))?;
+        let distortion = self
+            .distortion
+            .clone()
+            .ok_or_else(|| missing("distortion"))?;
+        let (width, height) = size.ok_or_else(|| missing("width"))?;
+        positive("fx", fx, 100_000.0)?;
+        positive("fy", fy, 100_000.0)?;
+        for (field, c, side) in [("cx", cx, width), ("cy", cy, height)] {
+            let hi = f64::from(side) - 0.5;
+            if !(c.is_finite() && (-0.5..=hi).contains(&c)) {
+                return Err(out_of_range(
+                    field,
+                    c,
+                    format!("-0.5 to {hi} (inside the image)"),
+                ));
+            }
+        }
+        if distortion.len() != model.distortion_len() || distortion.iter().any(|k| !k.is_finite()) {
+            let allowed = match model {
+                CameraModel::Opencv => "5 finite numbers [k1, k2, p1, p2, k3] for model opencv",
+                CameraModel::Fisheye => "4 finite numbers [k1, k2, k3, k4] for model fisheye",
+            };
+            return Err(out_of_range(
+                "distortion",
+                format!("{distortion:?}"),
+                allowed,
+            ));
+        }
+        let preset = CameraIntrinsics::bronchoscope_480();
+        Ok(CameraIntrinsics {
+            model,
+            width,
+            height,
+            fx,
+            fy,
+            cx,
+            cy,
+            distortion,
+            fps: preset.fps,
+            near_mm: preset.near_mm,
+            far_mm: preset.far_mm,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_is_the_bronchoscope_at_256() {
+        let cam = CameraSpec::default().resolve().expect("default");
+        assert_eq!((cam.width, cam.height), (256, 256));
+        assert!((cam.fx - 440.0 * 256.0 / 480.0).abs() < 1e-9);
+        assert!(
+            (cam.cx - 127.5).abs() < 1e-9,
+            "centre stays centred: {}",
+            cam.cx
+        );
+        assert_eq!(cam.fps, 15.0);
+    }
+
+    #[test]
+    fn explicit_intrinsics_need_all_fields() {
+        let mut spec = CameraSpec {
+            model: Some(CameraModel::Fisheye),
+            fx: Some(90.0),
+            fy: Some(90.0),
+            cx: Some(127.5),
+            cy: Some(127.5),
+            distortion: Some(vec![0.0; 4]),
+            width: Some(256),
+            height: Some(256),
+            ..CameraSpec::default()
+        };
+        let cam = spec.resolve().expect("complete");
+        assert_eq!(cam.model, CameraModel::Fisheye);
+        spec.distortion = Some(vec![0.0; 5]);
+        assert!(
+            matches!(spec.resolve(), Err(Problem::OutOfRange { field, .. }) if field == "camera.distortion")
+        );
+        spec.distortion = None;
+        assert!(
+            matches!(spec.resolve(), Err(Problem::MissingKey { field, .. }) if field == "camera.distortion")
+        );
+        spec.distortion = Some(vec![0.0; 4]);
+        spec.preset = Some("bronchoscope".to_owned());
+        assert!(
+            matches!(spec.resolve(), Err(Problem::Conflict { field, .. }) if field == "camera.preset")
+        );
+    }
+
+    #[test]
+    fn overrides_are_checked() {
+        let spec = CameraSpec {
+            width: Some(320),
+            ..CameraSpec::default()
+        };
+        assert!(
+            matches!(spec.resolve(), Err(Problem::MissingKey { field, .. }) if field == "camera.height")
+        );
+        let spec = CameraSpec {
+            near_mm: Some(300.0),
+            ..CameraSpec::default()
+        };
+        assert!(
+            matches!(spec.resolve(), Err(Problem::OutOfRange { field, .. }) if field == "camera.near_mm")
+        );
+        let spec = CameraSpec {
+            fps: Some(0.0),
+            ..CameraSpec::default()
+        };
+        assert!(
+            matches!(spec.resolve(), Err(Problem::OutOfRange { field, .. }) if field == "camera.fps")
+        );
+        let spec = CameraSpec {
+            preset: Some("endoscope".to_owned()),
+            ..CameraSpec::default()
+        };
+        assert!(
+            matches!(spec.resolve(), Err(Problem::OutOfRange { field, .. }) if field == "camera.preset")
+        );
+    }
+}

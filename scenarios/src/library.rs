@@ -1,0 +1,130 @@
+//! The bundled scenario library: the files of `scenarios/library/`, compiled into the crate so
+//! that they work from any working directory.
+//!
+//! ```
+//! let quickstart = bronchosim_scenarios::library::get("quickstart")?;
+//! assert_eq!(quickstart.scenario.name, "quickstart");
+//! for entry in bronchosim_scenarios::library::list() {
+//!     println!("{:<24} {}", entry.name, entry.summary());
+//! }
+//! # Ok::<(), bronchosim_scenarios::ScenarioError>(())
+//! ```
+
+use crate::error::ScenarioError;
+use crate::schema::{Scenario, from_str};
+
+/// The scenario a run uses when none is named.
+pub const DEFAULT: &str = "quickstart";
+
+/// One bundled scenario file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Entry {
+    /// Its name: the file name without `.toml`.
+    pub name: &'static str,
+    /// The file's text, comments included.
+    pub text: &'static str,
+}
+
+macro_rules! bundled {
+    ($($name:literal),* $(,)?) => {
+        [$(Entry {
+            name: $name,
+            text: include_str!(concat!("../library/", $name, ".toml")),
+        }),*]
+    };
+}
+
+/// Every bundled file, in the order `list` gives them (the default first, then by name).
+const ENTRIES: [Entry; 8] = bundled![
+    "quickstart",
+    "bubbles-at-carina",
+    "breathing-left-lower",
+    "fast-withdrawal-blur",
+    "fisheye",
+    "small-patient",
+    "survey-both-lungs",
+    "wall-contact-red-out",
+];
+
+impl Entry {
+    /// What the scenario is for: the first comment line of the file, without its `#`.
+    pub fn summary(&self) -> &'static str {
+        self.text
+            .lines()
+            .map(str::trim)
+            .find_map(|line| line.strip_prefix('#'))
+            .map(str::trim)
+            .unwrap_or("")
+    }
+
+    /// The path error messages give for this file.
+    pub fn path_for_messages(&self) -> String {
+        format!("scenarios/library/{}.toml", self.name)
+    }
+
+    /// Reads and checks the file.
+    pub fn load(&self) -> Result<Scenario, ScenarioError> {
+        from_str(self.text, &self.path_for_messages())
+    }
+}
+
+/// Every bundled scenario file, the default first.
+pub fn list() -> &'static [Entry] {
+    &ENTRIES
+}
+
+/// The bundled file called `name`, if there is one.
+pub fn entry(name: &str) -> Option<Entry> {
+    ENTRIES.iter().copied().find(|e| e.name == name)
+}
+
+/// Reads and checks the bundled scenario called `name`.
+pub fn get(name: &str) -> Result<Scenario, ScenarioError> {
+    match entry(name) {
+        Some(e) => e.load(),
+        None => Err(ScenarioError::NotInLibrary {
+            name: name.to_owned(),
+            allowed: ENTRIES
+                .iter()
+                .map(|e| e.name)
+                .collect::<Vec<_>>()
+                .join(", "),
+        }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_bundled_file_parses_validates_and_round_trips() {
+        for entry in list() {
+            let scenario = entry
+                .load()
+                .unwrap_or_else(|e| panic!("{}: {e}", entry.name));
+            assert_eq!(
+                scenario.scenario.name, entry.name,
+                "name matches the file name"
+            );
+            assert!(
+                entry.text.trim_start().starts_with('#') && !entry.summary().is_empty(),
+                "{} starts with a comment saying what it is for",
+                entry.name
+            );
+            let text = scenario.to_toml().expect("writes");
+            let again = from_str(&text, "round trip").unwrap_or_else(|e| panic!("{e}\n{text}"));
+            assert_eq!(again, scenario, "{} round-trips", entry.name);
+        }
+    }
+
+    #[test]
+    fn names_are_unique_and_the_default_is_first() {
+        assert_eq!(list()[0].name, DEFAULT);
+        for (i, e) in list().iter().enumerate() {
+            assert!(!list()[..i].iter().any(|o| o.name == e.name), "{}", e.name);
+        }
+        let err = get("quickstrat").expect_err("typo");
+        assert!(err.to_string().contains("quickstart"), "{err}");
+    }
+}
