@@ -1,98 +1,12 @@
 //! The `[camera]` section: a named lens preset or explicit intrinsics, resolution, fps, range.
 //!
-//! It resolves to [`CameraIntrinsics`], which has exactly the fields of `camera.json` (DESIGN.md)
-//! so that it converts one-to-one into the simulator's camera type.
+//! It resolves to the simulator's [`Camera`] (the `camera.json` form), checked by
+//! [`Camera::validate`] as well as by the ranges documented in `scenarios/README.md`.
 
+use bronchosim::camera::{Camera, CameraError, CameraModel};
 use serde::{Deserialize, Serialize};
 
 use crate::error::Problem;
-
-/// A lens distortion model, as written in files.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum CameraModel {
-    /// OpenCV radial-tangential: distortion `[k1, k2, p1, p2, k3]`.
-    Opencv,
-    /// OpenCV fisheye (Kannala–Brandt): distortion `[k1, k2, k3, k4]`.
-    Fisheye,
-}
-
-impl CameraModel {
-    /// How many distortion coefficients the model takes.
-    pub fn distortion_len(self) -> usize {
-        match self {
-            CameraModel::Opencv => 5,
-            CameraModel::Fisheye => 4,
-        }
-    }
-}
-
-/// A fully resolved camera in the `camera.json` form: model, size, intrinsics in pixels
-/// (OpenCV's pixel-centre convention), distortion, frame rate and depth range.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CameraIntrinsics {
-    /// The distortion model.
-    pub model: CameraModel,
-    /// Image width, pixels.
-    pub width: u32,
-    /// Image height, pixels.
-    pub height: u32,
-    /// Focal length along u, pixels.
-    pub fx: f64,
-    /// Focal length along v, pixels.
-    pub fy: f64,
-    /// Principal point u, pixels.
-    pub cx: f64,
-    /// Principal point v, pixels.
-    pub cy: f64,
-    /// Distortion coefficients for `model`.
-    pub distortion: Vec<f64>,
-    /// Frames per second.
-    pub fps: f64,
-    /// Near clipping distance along the optical axis, millimetres.
-    pub near_mm: f64,
-    /// Far clipping distance along the optical axis, millimetres.
-    pub far_mm: f64,
-}
-
-impl CameraIntrinsics {
-    /// The `bronchoscope` preset: the real bronchoscope calibration of REFERENCE.md (SIRGLab
-    /// `lung.yaml`) at its native 480×480, fx = fy = 440, OpenCV k1 = 0.024, k2 = −0.32, 15 fps,
-    /// seeing from 0.1 mm to 250 mm. The same values as the simulator's camera preset.
-    pub fn bronchoscope_480() -> Self {
-        Self {
-            model: CameraModel::Opencv,
-            width: 480,
-            height: 480,
-            fx: 440.0,
-            fy: 440.0,
-            cx: 239.5,
-            cy: 239.5,
-            distortion: vec![0.024, -0.32, 0.0, 0.0, 0.0],
-            fps: 15.0,
-            near_mm: 0.1,
-            far_mm: 250.0,
-        }
-    }
-
-    /// The same lens at another resolution: focal lengths scale with the size and the principal
-    /// point keeps its place on the sensor (`c' = (c + 0.5)·s − 0.5` with pixel centres at
-    /// integers). Distortion acts on normalised coordinates and is unchanged.
-    pub fn scaled(&self, width: u32, height: u32) -> Self {
-        let sx = f64::from(width) / f64::from(self.width.max(1));
-        let sy = f64::from(height) / f64::from(self.height.max(1));
-        Self {
-            width,
-            height,
-            fx: self.fx * sx,
-            fy: self.fy * sy,
-            cx: (self.cx + 0.5) * sx - 0.5,
-            cy: (self.cy + 0.5) * sy - 0.5,
-            ..self.clone()
-        }
-    }
-}
 
 /// The presets `[camera] preset` accepts.
 const PRESETS: &str = "bronchoscope";
@@ -180,7 +94,7 @@ impl CameraSpec {
     }
 
     /// Checks the section and gives the camera it describes at its own resolution.
-    pub fn resolve(&self) -> Result<CameraIntrinsics, Problem> {
+    pub fn resolve(&self) -> Result<Camera, Problem> {
         let size = match (self.width, self.height) {
             (Some(w), Some(h)) => Some((w, h)),
             (None, None) => None,
@@ -215,7 +129,7 @@ impl CameraSpec {
                 return Err(out_of_range("preset", format!("{preset:?}"), PRESETS));
             }
             let (w, h) = size.unwrap_or((DEFAULT_SIZE_PX, DEFAULT_SIZE_PX));
-            CameraIntrinsics::bronchoscope_480().scaled(w, h)
+            scale(&Camera::bronchoscope_480(), w, h, "camera")?
         };
         if let Some(fps) = self.fps {
             positive("fps", fps, 240.0)?;
@@ -248,11 +162,12 @@ impl CameraSpec {
                 ),
             ));
         }
+        camera.validate().map_err(|e| camera_problem("camera", e))?;
         Ok(camera)
     }
 
     /// Explicit intrinsics: every one of them, and no preset.
-    fn explicit(&self, size: Option<(u32, u32)>) -> Result<CameraIntrinsics, Problem> {
+    fn explicit(&self, size: Option<(u32, u32)>) -> Result<Camera, Problem> {
         if self.preset.is_some() {
             return Err(Problem::Conflict {
                 field: "camera.preset".to_owned(),
@@ -299,8 +214,8 @@ impl CameraSpec {
                 allowed,
             ));
         }
-        let preset = CameraIntrinsics::bronchoscope_480();
-        Ok(CameraIntrinsics {
+        let preset = Camera::bronchoscope_480();
+        let camera = Camera {
             model,
             width,
             height,
@@ -312,8 +227,41 @@ impl CameraSpec {
             fps: preset.fps,
             near_mm: preset.near_mm,
             far_mm: preset.far_mm,
-        })
+        };
+        camera.validate().map_err(|e| camera_problem("camera", e))?;
+        Ok(camera)
     }
+}
+
+/// A [`CameraError`] as a problem with the field `section.field` (`camera.distortion`).
+pub(crate) fn camera_problem(section: &str, err: CameraError) -> Problem {
+    match err {
+        CameraError::InvalidField {
+            field,
+            value,
+            allowed,
+        } => Problem::OutOfRange {
+            field: format!("{section}.{field}"),
+            value,
+            allowed,
+        },
+        other => Problem::WrongType {
+            field: section.to_owned(),
+            message: other.to_string(),
+        },
+    }
+}
+
+/// `camera` at `width` × `height`, with a scaling failure named after `section`'s size.
+pub(crate) fn scale(
+    camera: &Camera,
+    width: u32,
+    height: u32,
+    section: &str,
+) -> Result<Camera, Problem> {
+    camera
+        .scaled(width, height)
+        .map_err(|e| camera_problem(section, e))
 }
 
 #[cfg(test)]

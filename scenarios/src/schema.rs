@@ -13,13 +13,14 @@
 use std::path::Path;
 
 use bronchosim::artifacts::{ArtifactEvent, ArtifactKind, ArtifactSpecError};
+use bronchosim::camera::Camera;
 use bronchosim::flight::{FlightSpec, FlightSpecError};
 use serde::{Deserialize, Serialize};
 use toml::Spanned;
 use toml::de::{DeTable, DeValue};
 
 use crate::airway::{AirwaySource, AirwaySpec};
-use crate::camera::{CameraIntrinsics, CameraSpec};
+use crate::camera::{CameraSpec, scale};
 use crate::error::{Location, Problem, ScenarioError};
 use crate::output::OutputSpec;
 use crate::render::RenderSpec;
@@ -487,12 +488,12 @@ impl Scenario {
 
     /// The camera every image is rendered with: `[camera]` resolved, then scaled to
     /// `[render]`'s size when that section sets one.
-    pub fn camera(&self) -> Result<CameraIntrinsics, Problem> {
+    pub fn camera(&self) -> Result<Camera, Problem> {
         let camera = self.camera.resolve()?;
-        Ok(match self.render.size() {
-            Some((w, h)) => camera.scaled(w, h),
-            None => camera,
-        })
+        match self.render.size() {
+            Some((w, h)) => scale(&camera, w, h, "render"),
+            None => Ok(camera),
+        }
     }
 
     /// Where the airway comes from (see [`AirwaySpec::resolve`]).

@@ -6,7 +6,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::anatomy::Lobe;
+use crate::anatomy::{CENTRAL_NAMES, Lobe};
 
 /// Which kind of flight to plan.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -279,32 +279,26 @@ const MAX_DURATION_S: f64 = 7200.0;
 /// Most branches in one route or re-entry list.
 const MAX_ROUTE_LEN: usize = 64;
 
-/// The names the Boyden nomenclature gives above the segmental level, as the anatomy template
-/// grows them.
-const CENTRAL_NAMES: [&str; 11] = [
-    "Trachea", "RMB", "LMB", "RUL", "RIB", "RML", "RLL", "LUL", "LUL-UD", "Lingula", "LLL",
-];
-/// The segmental bronchi; their subsegments append `a`, `b` or `c`.
-const SEGMENT_NAMES: [&str; 18] = [
-    "RB1", "RB2", "RB3", "RB4", "RB5", "RB6", "RB7", "RB8", "RB9", "RB10", "LB1+2", "LB3", "LB4",
-    "LB5", "LB6", "LB7+8", "LB9", "LB10",
-];
-/// Human-readable form of [`is_branch_name`]'s grammar, for error messages.
-const BRANCH_NAMES_ALLOWED: &str = "a Boyden name: Trachea, RMB, LMB, RUL, RIB, RML, RLL, LUL, \
-    LUL-UD, Lingula, LLL, RB1 to RB10, LB1+2, LB3 to LB6, LB7+8, LB9, LB10, or a segment with a \
-    subsegment letter a, b or c (RB1a)";
+/// Whether `name` is one of the template's Boyden segmental bronchi (`RB1`, `LB7+8`), whose
+/// daughters are named as subsegments.
+fn is_segment(name: &str) -> bool {
+    (name.starts_with("RB") || name.starts_with("LB")) && CENTRAL_NAMES.contains(&name)
+}
 
-/// Whether `name` is spelled like a branch a grown airway names: a central bronchus, a
-/// segmental bronchus, or a segment's subsegment (`RB1a`, `LB1+2c`). Whether the airway of a
-/// run actually has it, and whether a route's names follow one another, is the planner's check.
+/// Whether `name` is spelled like a branch a grown airway names: one of
+/// [`CENTRAL_NAMES`] (trachea, main, lobar, division and segmental bronchi) or a segment's
+/// subsegment (`RB1a`, `LB1+2c`). Whether the airway of a run actually has it, and whether a
+/// route's names follow one another, is the planner's check.
 pub fn is_branch_name(name: &str) -> bool {
-    if CENTRAL_NAMES.contains(&name) || SEGMENT_NAMES.contains(&name) {
-        return true;
-    }
-    match name.strip_suffix(['a', 'b', 'c']) {
-        Some(segment) => SEGMENT_NAMES.contains(&segment),
-        None => false,
-    }
+    CENTRAL_NAMES.contains(&name) || name.strip_suffix(['a', 'b', 'c']).is_some_and(is_segment)
+}
+
+/// Human-readable form of [`is_branch_name`]'s grammar, for error messages.
+fn branch_names_allowed() -> String {
+    format!(
+        "a Boyden name ({}) or a segment with a subsegment letter a, b or c (RB1a)",
+        CENTRAL_NAMES.join(", ")
+    )
 }
 
 fn invalid(field: impl Into<String>, value: impl ToString, allowed: &str) -> FlightSpecError {
@@ -347,7 +341,7 @@ fn branch_list(field: &str, names: &[String]) -> Result<(), FlightSpecError> {
             return Err(invalid(
                 format!("{field}[{i}]"),
                 format!("{name:?}"),
-                BRANCH_NAMES_ALLOWED,
+                &branch_names_allowed(),
             ));
         }
         if i > 0 && names[i - 1] == *name {
@@ -543,7 +537,7 @@ impl FlightSpec {
                 return Err(invalid(
                     at("to"),
                     format!("{:?}", w.to),
-                    BRANCH_NAMES_ALLOWED,
+                    &branch_names_allowed(),
                 ));
             }
             positive(&at("speed_mm_per_s"), w.speed_mm_per_s, 100.0)?;
