@@ -28,7 +28,9 @@
 
 pub mod airway;
 pub mod anatomy;
+pub mod artifacts;
 pub mod camera;
+pub mod flight;
 #[cfg(feature = "gpu")]
 pub mod gpu;
 pub mod images;
