@@ -125,8 +125,8 @@ pub fn run(args: &RenderArgs) -> CliResult {
 fn render_frame(camera: &Camera, scene: &Scene, pose: &Pose, backend: Backend) -> CliResult<Frame> {
     if backend == Backend::Gpu {
         #[cfg(feature = "gpu")]
-        match bronchosim::gpu::GpuRenderer::new(camera, scene) {
-            Ok(mut gpu) => return gpu.render(pose).failed(),
+        match render_gpu(camera, scene, pose) {
+            Ok(frame) => return Ok(frame),
             Err(e) => eprintln!("warning: GPU renderer unavailable ({e}); using the CPU renderer"),
         }
         #[cfg(not(feature = "gpu"))]
@@ -136,4 +136,17 @@ fn render_frame(camera: &Camera, scene: &Scene, pose: &Pose, backend: Backend) -
     }
     let renderer = CpuRenderer::new(camera).bad_input()?;
     Ok(renderer.render(scene, pose, Channels::ALL))
+}
+
+#[cfg(feature = "gpu")]
+fn render_gpu(
+    camera: &Camera,
+    scene: &Scene,
+    pose: &Pose,
+) -> Result<Frame, bronchosim::gpu::GpuError> {
+    use bronchosim::gpu::{GpuContext, GpuRenderer, GpuScene};
+    let context = GpuContext::new()?;
+    let gpu_scene = GpuScene::new(&context, scene)?;
+    let mut renderer = GpuRenderer::new(&context, &gpu_scene, camera)?;
+    renderer.render(pose, Channels::ALL)
 }
