@@ -395,7 +395,8 @@ fn process_brick(field: &LumenField, key: u64, forced: u64) -> BrickOut {
     let mut eval = |x: i32, y: i32, z: i32, val: &mut [f32; N * N * N]| {
         let i = pidx(x, y, z);
         if val[i].is_nan() {
-            let slot = (((x / CELL) as usize * NC) + (y / CELL) as usize) * NC + (z / CELL) as usize;
+            let slot =
+                (((x / CELL) as usize * NC) + (y / CELL) as usize) * NC + (z / CELL) as usize;
             let p = Vec3::new(
                 (base[0] + x) as f32 * h,
                 (base[1] + y) as f32 * h,
@@ -420,8 +421,8 @@ fn process_brick(field: &LumenField, key: u64, forced: u64) -> BrickOut {
         for cy in 0..COARSE {
             for cz in 0..COARSE {
                 let per = CELL / 2;
-                let slot = (((cx / per) as usize * NC) + (cy / per) as usize) * NC
-                    + (cz / per) as usize;
+                let slot =
+                    (((cx / per) as usize * NC) + (cy / per) as usize) * NC + (cz / per) as usize;
                 if !shell[slot] {
                     continue;
                 }

@@ -357,11 +357,22 @@ impl LumenField {
         let segs: usize = self.cells.iter().map(|c| c.plan.segs.len()).sum();
         let shell: Vec<&Cell> = self.cells.iter().filter(|c| c.shell).collect();
         let shell_segs: usize = shell.iter().map(|c| c.plan.segs.len()).sum();
-        let max = self.cells.iter().map(|c| c.plan.segs.len()).max().unwrap_or(0);
+        let max = self
+            .cells
+            .iter()
+            .map(|c| c.plan.segs.len())
+            .max()
+            .unwrap_or(0);
         let groups: usize = shell.iter().map(|c| c.plan.groups.len()).sum();
-        format!("cells {} (shell {}), segs/cell {:.1} (shell {:.1}, max {max}), groups/shell cell {:.1}, segments {}",
-            self.cells.len(), shell.len(), segs as f64 / self.cells.len() as f64,
-            shell_segs as f64 / shell.len() as f64, groups as f64 / shell.len() as f64, self.segments.len())
+        format!(
+            "cells {} (shell {}), segs/cell {:.1} (shell {:.1}, max {max}), groups/shell cell {:.1}, segments {}",
+            self.cells.len(),
+            shell.len(),
+            segs as f64 / self.cells.len() as f64,
+            shell_segs as f64 / shell.len() as f64,
+            groups as f64 / shell.len() as f64,
+            self.segments.len()
+        )
     }
 
     /// Grid spacing the field's cells were built for, mm.

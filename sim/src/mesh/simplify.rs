@@ -150,10 +150,7 @@ pub(crate) fn simplify(
             out_pos.push(*p);
         }
     }
-    let out_tris = tris
-        .iter()
-        .map(|t| t.map(|v| remap[v as usize]))
-        .collect();
+    let out_tris = tris.iter().map(|t| t.map(|v| remap[v as usize])).collect();
     (out_pos, out_tris)
 }
 
@@ -166,8 +163,8 @@ struct Region {
 /// Groups triangles by the region holding their centroid, in region key order.
 fn region_groups(positions: &[Vec3], tris: &[[u32; 3]], region_mm: f32, shift: f32) -> Vec<Region> {
     let key = |t: &[u32; 3]| -> u64 {
-        let c = (positions[t[0] as usize] + positions[t[1] as usize] + positions[t[2] as usize])
-            / 3.0;
+        let c =
+            (positions[t[0] as usize] + positions[t[1] as usize] + positions[t[2] as usize]) / 3.0;
         let r = (c / region_mm + Vec3::splat(shift)).floor();
         let f = |v: f32| ((v as i64) + (1 << 20)) as u64 & 0x1f_ffff;
         (f(r.x) << 42) | (f(r.y) << 21) | f(r.z)
@@ -227,7 +224,10 @@ struct RegionOut {
 /// Rather than a priority queue (several times slower here), a few sweeps over the vertices in
 /// index order with a rising error threshold: a vertex next to a collapse waits for the next
 /// sweep, which approximates cheapest-first order (as in Sp4cerat's fast quadric simplifier).
-#[expect(clippy::too_many_arguments, reason = "one call site; the pieces are the shared mesh")]
+#[expect(
+    clippy::too_many_arguments,
+    reason = "one call site; the pieces are the shared mesh"
+)]
 fn simplify_region(
     positions: &[Vec3],
     quadrics: &[Quadric],
@@ -319,7 +319,11 @@ fn simplify_region(
                     continue;
                 }
                 let ws = w[v] + w[u];
-                let c = if ws > 0.0 { (eval(&q[v], pos_d[u]) + own[u]) / ws } else { 0.0 };
+                let c = if ws > 0.0 {
+                    (eval(&q[v], pos_d[u]) + own[u]) / ws
+                } else {
+                    0.0
+                };
                 if c <= fraction * tol2[v].min(tol2[u]) {
                     cands.push((c, u as u32));
                 }
@@ -353,7 +357,13 @@ fn simplify_region(
                         return true;
                     }
                     let old = tri.map(|i| pos[i as usize]);
-                    let new = tri.map(|i| if i as usize == v { p_to } else { pos[i as usize] });
+                    let new = tri.map(|i| {
+                        if i as usize == v {
+                            p_to
+                        } else {
+                            pos[i as usize]
+                        }
+                    });
                     let n_old = (old[1] - old[0]).cross(old[2] - old[0]);
                     let n_new = (new[1] - new[0]).cross(new[2] - new[0]);
                     n_new.dot(n_old) > 0.0
