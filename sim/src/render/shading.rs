@@ -149,18 +149,19 @@ fn mix3(a: [f32; 3], b: [f32; 3], t: f32) -> [f32; 3] {
 /// How much cartilage ring shows at `along_mm` on a wall whose outward world normal is
 /// `normal_world`, for a branch with ring strength `strength` (0 = none, 1 = trachea).
 ///
-/// Rings are C-shaped: they leave out the membranous posterior wall, where the outward normal
-/// points posterior (LPS +y).
+/// Ring `k` is centred at `along_mm = (k + ½)·ring_pitch_mm`, where `mesh::build` puts its
+/// cartilage ridges (with the same default pitch), so pale bands and ridges coincide. Rings are
+/// C-shaped: they leave out the membranous posterior wall, where the outward normal points
+/// posterior (LPS +y).
 pub fn cartilage_ring(along_mm: f32, normal_world: Vec3, strength: f32, app: &Appearance) -> f32 {
     if strength <= 0.0 {
         return 0.0;
     }
     let x = along_mm / app.ring_pitch_mm;
     let phase = x - x.floor();
-    // Distance (in pitches) from the ring's centre line, wrapped.
+    // Distance (in pitches) from the ring's centre line at phase ½.
     let half = 0.5 * app.ring_width;
-    let d = (phase - half).abs();
-    let d = d.min(1.0 - d);
+    let d = (phase - 0.5).abs();
     let soft = 0.12;
     let band = 1.0 - smoothstep(half - soft, half + soft, d);
     let membranous = smoothstep(0.35, 0.75, normal_world.y);
@@ -285,8 +286,8 @@ mod tests {
         let app = Appearance::default();
         let anterior = Vec3::new(0.0, -1.0, 0.0);
         let posterior = Vec3::new(0.0, 1.0, 0.0);
-        // Ring centre at along = half the ring width of the pitch.
-        let centre = 0.5 * app.ring_width * app.ring_pitch_mm;
+        // Ring centres at (k + ½)·pitch.
+        let centre = 2.5 * app.ring_pitch_mm;
         assert!(cartilage_ring(centre, anterior, 1.0, &app) > 0.99);
         assert!(cartilage_ring(centre, posterior, 1.0, &app) < 1e-6);
         // Between rings there is none.

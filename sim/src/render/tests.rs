@@ -223,7 +223,7 @@ fn looking_down_the_lumen_is_bright_near_and_dark_far() {
 /// from the failure message into `GOLDEN`.
 #[test]
 fn golden_frame_hash() {
-    const GOLDEN: (usize, u64) = (4096, 11_354_685_552_750_862_568);
+    const GOLDEN: (usize, u64) = (4096, 7_262_844_534_370_267_225);
     let frame = golden_frame();
     assert_eq!(
         (frame.depth_mm.len(), frame.fnv1a()),
