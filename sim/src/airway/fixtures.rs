@@ -6,8 +6,11 @@ use std::f32::consts::TAU;
 use glam::Vec3;
 use rand::Rng;
 
-use crate::anatomy::{AirwayTree, Branch, BranchId, Lobe, TreeParams};
-use crate::mesh::TriMesh;
+use std::sync::OnceLock;
+
+use super::Airway;
+use crate::anatomy::{AirwayTree, Branch, BranchId, Lobe, TreeParams, grow};
+use crate::mesh::{MeshParams, TriMesh, build};
 use crate::seed::stream;
 
 /// A branch from explicit points and radii.
@@ -272,4 +275,22 @@ pub(crate) fn tube_mesh(tree: &AirwayTree) -> TriMesh {
         }
     }
     mesh
+}
+
+/// Voxel size of [`grown_airway`]'s mesh: coarser than the default 0.375 mm so debug tests
+/// build it in seconds; lumens below about two voxels across are not resolved at this size.
+pub(crate) const GROWN_VOXEL_MM: f32 = 1.0;
+
+/// `grow(adult, seed 7)` meshed at [`GROWN_VOXEL_MM`], built once per test binary.
+pub(crate) fn grown_airway() -> &'static Airway {
+    static AIRWAY: OnceLock<Airway> = OnceLock::new();
+    AIRWAY.get_or_init(|| {
+        let tree = grow(&TreeParams::adult(), 7).expect("the adult preset grows");
+        let params = MeshParams {
+            voxel_mm: GROWN_VOXEL_MM,
+            ..MeshParams::default()
+        };
+        let mesh = build(&tree, &params).expect("the grown tree meshes");
+        Airway::new(tree, mesh).expect("grown tree and mesh satisfy every airway invariant")
+    })
 }

@@ -757,15 +757,15 @@ mod tests {
         let script =
             std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tools/gltf-validate.mjs");
         let out = tempfile::tempdir().expect("temp dir");
+        let tubes = small_airway();
+        let no_mesh = Airway::new(small_tree(), crate::mesh::TriMesh::default()).expect("valid");
         for (label, airway) in [
-            ("tubes", small_airway()),
-            (
-                "no mesh",
-                Airway::new(small_tree(), crate::mesh::TriMesh::default()).expect("valid"),
-            ),
+            ("tubes", &tubes),
+            ("no mesh", &no_mesh),
+            ("grown seed 7", crate::airway::fixtures::grown_airway()),
         ] {
             let file = out.path().join("airway.glb");
-            std::fs::write(&file, encode(&airway).expect("encode")).expect("write");
+            std::fs::write(&file, encode(airway).expect("encode")).expect("write");
             let result = Command::new("node")
                 .arg(&script)
                 .arg(&file)

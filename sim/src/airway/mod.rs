@@ -258,10 +258,7 @@ impl Airway {
         if !(tolerance.is_finite() && tolerance >= 0.0) {
             return None;
         }
-        if let Some(hit) = self
-            .centerlines
-            .nearest_within_lumen(p_mm, 1.0 + tolerance)
-        {
+        if let Some(hit) = self.centerlines.nearest_within_lumen(p_mm, 1.0 + tolerance) {
             return Some(hit.branch);
         }
         if self.inside(p_mm) {

@@ -206,10 +206,7 @@ impl CenterlineIndex {
             infos,
         };
         if !raw.is_empty() {
-            let centroids: Vec<Vec3> = raw
-                .iter()
-                .map(|s| s.start_mm + s.delta_mm * 0.5)
-                .collect();
+            let centroids: Vec<Vec3> = raw.iter().map(|s| s.start_mm + s.delta_mm * 0.5).collect();
             let mut order: Vec<u32> = (0..raw.len() as u32).collect();
             index.build_node(&raw, &centroids, &mut order);
         }
@@ -226,7 +223,9 @@ impl CenterlineIndex {
             let end = s.start_mm + s.delta_mm;
             lo = lo.min(s.start_mm).min(end);
             hi = hi.max(s.start_mm).max(end);
-            max_radius_mm = max_radius_mm.max(info.radius_start_mm).max(info.radius_end_mm);
+            max_radius_mm = max_radius_mm
+                .max(info.radius_start_mm)
+                .max(info.radius_end_mm);
         }
         let margin = Vec3::splat(box_margin_mm(lo, hi));
         ChildBox {
@@ -453,11 +452,7 @@ impl CenterlineIndex {
     /// The brute-force answer the hierarchy must reproduce exactly: every segment in canonical
     /// order, keeping the first strictly better one.
     #[cfg(test)]
-    pub(crate) fn brute_force(
-        &self,
-        p: Vec3,
-        radius_factor: Option<f32>,
-    ) -> Option<CenterlineHit> {
+    pub(crate) fn brute_force(&self, p: Vec3, radius_factor: Option<f32>) -> Option<CenterlineHit> {
         let mut by_canonical = self.segments.clone();
         by_canonical.sort_by_key(|s| s.canonical);
         let mut best: Option<Best> = None;
@@ -538,11 +533,7 @@ mod tests {
                     _ => random_point(&mut rng, 120.0),
                 };
                 let fast = index.nearest(p);
-                assert_eq!(
-                    fast,
-                    index.brute_force(p, None),
-                    "seed {seed} point {p}"
-                );
+                assert_eq!(fast, index.brute_force(p, None), "seed {seed} point {p}");
                 let hit = fast.expect("finite point");
                 let oracle = oracle_distance_mm(&tree, p);
                 assert!(

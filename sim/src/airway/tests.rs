@@ -459,3 +459,134 @@ fn branch_at_falls_back_to_the_nearest_centerline_inside_the_mesh() {
     assert_eq!(airway.branch_at(Vec3::new(12.0, 0.0, 50.0)), None);
     assert_eq!(airway.branch_at(Vec3::new(0.0, 0.0, 130.0)), None);
 }
+
+/// Tests on a grown adult tree and its mesh (see `fixtures::grown_airway`).
+mod grown {
+    use super::*;
+    use crate::airway::fixtures::{GROWN_VOXEL_MM as VOXEL_MM, grown_airway as airway};
+
+    #[test]
+    fn grown_airway_round_trips_exactly_and_byte_identically() {
+        let airway = airway();
+        let (d1, d2) = (
+            tempfile::tempdir().expect("dir"),
+            tempfile::tempdir().expect("dir"),
+        );
+        airway.save(d1.path()).expect("save");
+        airway.save(d2.path()).expect("save again");
+        for name in [json::FILE_NAME, ply::FILE_NAME, glb::FILE_NAME] {
+            let a = std::fs::read(d1.path().join(name)).expect("read");
+            let b = std::fs::read(d2.path().join(name)).expect("read");
+            assert!(a == b, "{name} differs between two saves");
+        }
+        let back = Airway::load(d1.path()).expect("load");
+        assert_eq!(back.tree(), airway.tree());
+        // Bit-equal floats compare equal with `==` (no NaNs: they are rejected on construction).
+        assert_eq!(back.mesh(), airway.mesh());
+        let (a, b) = (airway.mesh(), back.mesh());
+        assert!(
+            a.positions_mm
+                .iter()
+                .zip(&b.positions_mm)
+                .all(|(p, q)| p.to_array().map(f32::to_bits) == q.to_array().map(f32::to_bits))
+        );
+        assert!(
+            a.normals
+                .iter()
+                .zip(&b.normals)
+                .all(|(p, q)| p.to_array().map(f32::to_bits) == q.to_array().map(f32::to_bits))
+        );
+    }
+
+    #[test]
+    fn nearest_centerline_equals_brute_force_on_the_grown_tree() {
+        let airway = airway();
+        let (lo, hi) = airway.mesh().bounds_mm().expect("mesh has vertices");
+        let mut rng = stream(7, "test.airway.grown.points", 0);
+        for _ in 0..3000 {
+            let p = lo + (hi - lo) * Vec3::new(rng.random(), rng.random(), rng.random());
+            assert_eq!(
+                airway.nearest_centerline(p),
+                airway.centerlines.brute_force(p, None),
+                "{p}"
+            );
+            assert_eq!(
+                airway
+                    .centerlines
+                    .nearest_within_lumen(p, 1.0 + BRANCH_TOLERANCE),
+                airway
+                    .centerlines
+                    .brute_force(p, Some(1.0 + BRANCH_TOLERANCE)),
+                "{p}"
+            );
+        }
+    }
+
+    #[test]
+    fn branch_at_and_inside_agree_with_every_grown_branch() {
+        let airway = airway();
+        for b in &airway.tree().branches {
+            // The middle of the middle segment, and half a radius off it, away from the joints.
+            let k = (b.points_mm.len() - 2) / 2;
+            let (a, c) = (b.points_mm[k], b.points_mm[k + 1]);
+            let mid = a.lerp(c, 0.5);
+            let r = 0.5 * (b.radii_mm[k] + b.radii_mm[k + 1]);
+            let side = (c - a).normalize_or_zero().any_orthonormal_vector();
+            // On the centerline the lumen-gated search answers without the mesh.
+            assert_eq!(
+                airway.branch_at(mid),
+                Some(b.id),
+                "branch {} ({:?}) at {mid}",
+                b.id,
+                b.name
+            );
+            // Mesh-dependent checks only where the lumen spans several voxels: at 1 mm voxels a
+            // sub-millimetre radius is not resolved, which is the mesh's business, not ours.
+            let mut points = Vec::new();
+            if r >= 2.0 * VOXEL_MM {
+                points.push(mid);
+            }
+            if r >= 3.0 * VOXEL_MM {
+                points.extend([mid + side * (0.5 * r), mid - side * (0.5 * r)]);
+            }
+            for p in points {
+                assert_eq!(
+                    airway.branch_at(p),
+                    Some(b.id),
+                    "branch {} ({:?}) at {p}",
+                    b.id,
+                    b.name
+                );
+                assert!(
+                    airway.inside(p),
+                    "branch {} (r {r} mm) point {p} is outside the mesh",
+                    b.id
+                );
+                let wall = airway.signed_distance_to_wall_mm(p).expect("mesh");
+                assert!(
+                    wall > 0.0,
+                    "branch {} point {p}: signed wall distance {wall}",
+                    b.id
+                );
+            }
+        }
+        let (lo, _) = airway.mesh().bounds_mm().expect("mesh has vertices");
+        let outside = lo - Vec3::splat(10.0);
+        assert!(!airway.inside(outside));
+        assert_eq!(airway.branch_at(outside), None);
+    }
+
+    #[test]
+    fn landmarks_are_the_grown_named_branches() {
+        let airway = airway();
+        let named: Vec<BranchId> = airway.tree().named_branches().map(|b| b.id).collect();
+        let ids: Vec<BranchId> = airway.landmarks().iter().map(|l| l.branch).collect();
+        assert_eq!(ids, named);
+        for name in ["Trachea", "RMB", "LMB", "RB1", "RB10", "LB6", "LB10"] {
+            assert!(
+                airway.landmarks().iter().any(|l| l.name == name),
+                "no landmark {name}"
+            );
+        }
+    }
+}

@@ -429,11 +429,7 @@ fn process_brick(field: &LumenField, key: u64, forced: u64) -> BrickOut {
             if fresh & (1u64 << ci) == 0 {
                 continue;
             }
-            let c = [
-                (ci / 16) as i32,
-                ((ci / 4) % 4) as i32,
-                (ci % 4) as i32,
-            ];
+            let c = [(ci / 16) as i32, ((ci / 4) % 4) as i32, (ci % 4) as i32];
             let o = [2 * c[0], 2 * c[1], 2 * c[2]];
             for x in 0..3 {
                 for y in 0..3 {
@@ -658,12 +654,7 @@ mod tests {
     #[test]
     fn case_triangles_face_from_inside_to_outside() {
         // A unit positive tet; value -1 at inside vertices, +1 outside (midpoint vertices).
-        let v = [
-            Vec3::ZERO,
-            Vec3::X,
-            Vec3::Y,
-            Vec3::Z,
-        ];
+        let v = [Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::Z];
         for mask in 1..15usize {
             let case = &CASES[mask];
             let inside: Vec<usize> = (0..4).filter(|i| mask & (1 << i) != 0).collect();
@@ -671,10 +662,17 @@ mod tests {
             let centre_in = inside.iter().map(|&i| v[i]).sum::<Vec3>() / inside.len() as f32;
             let centre_out = outside.iter().map(|&i| v[i]).sum::<Vec3>() / outside.len() as f32;
             let n = if inside.len() == 2 { 2 } else { 1 };
-            let splits: &[[[[u8; 2]; 3]; 2]] = if n == 2 { &[case.tris, case.alt] } else { &[case.tris] };
+            let splits: &[[[[u8; 2]; 3]; 2]] = if n == 2 {
+                &[case.tris, case.alt]
+            } else {
+                &[case.tris]
+            };
             for tris in splits {
                 for t in &tris[..n] {
-                    let p: Vec<Vec3> = t.iter().map(|e| (v[e[0] as usize] + v[e[1] as usize]) * 0.5).collect();
+                    let p: Vec<Vec3> = t
+                        .iter()
+                        .map(|e| (v[e[0] as usize] + v[e[1] as usize]) * 0.5)
+                        .collect();
                     let normal = (p[1] - p[0]).cross(p[2] - p[0]);
                     assert!(normal.length() > 1e-6, "mask {mask}: degenerate");
                     assert!(
@@ -683,7 +681,11 @@ mod tests {
                     );
                     for e in t {
                         let (a, b) = (e[0] as usize, e[1] as usize);
-                        assert_ne!(mask & (1 << a) != 0, mask & (1 << b) != 0, "edge not crossed");
+                        assert_ne!(
+                            mask & (1 << a) != 0,
+                            mask & (1 << b) != 0,
+                            "edge not crossed"
+                        );
                     }
                 }
             }

@@ -81,19 +81,49 @@ impl MeshParams {
         }
         range("voxel_mm", self.voxel_mm, 0.05, 2.0)?;
         range("blend_fraction", self.blend_fraction, 0.0, 1.0)?;
-        range("cartilage_ring_spacing_mm", self.cartilage_ring_spacing_mm, 2.0, 20.0)?;
+        range(
+            "cartilage_ring_spacing_mm",
+            self.cartilage_ring_spacing_mm,
+            2.0,
+            20.0,
+        )?;
         range(
             "cartilage_ring_width_mm",
             self.cartilage_ring_width_mm,
             0.5,
             self.cartilage_ring_spacing_mm,
         )?;
-        range("cartilage_ring_depth_mm", self.cartilage_ring_depth_mm, 0.0, 1.5)?;
-        range("membranous_flattening", self.membranous_flattening, 0.0, 0.25)?;
+        range(
+            "cartilage_ring_depth_mm",
+            self.cartilage_ring_depth_mm,
+            0.0,
+            1.5,
+        )?;
+        range(
+            "membranous_flattening",
+            self.membranous_flattening,
+            0.0,
+            0.25,
+        )?;
         range("mucosa_amplitude_mm", self.mucosa_amplitude_mm, 0.0, 0.3)?;
-        range("mucosa_frequency_per_mm", self.mucosa_frequency_per_mm, 0.01, 2.0)?;
-        range("simplify_error_fraction", self.simplify_error_fraction, 0.0, 0.1)?;
-        range("simplify_max_error_mm", self.simplify_max_error_mm, 0.0, 0.5)?;
+        range(
+            "mucosa_frequency_per_mm",
+            self.mucosa_frequency_per_mm,
+            0.01,
+            2.0,
+        )?;
+        range(
+            "simplify_error_fraction",
+            self.simplify_error_fraction,
+            0.0,
+            0.1,
+        )?;
+        range(
+            "simplify_max_error_mm",
+            self.simplify_max_error_mm,
+            0.0,
+            0.5,
+        )?;
         Ok(())
     }
 }
@@ -104,7 +134,9 @@ mod tests {
 
     #[test]
     fn default_is_valid() {
-        MeshParams::default().validate().expect("defaults are valid");
+        MeshParams::default()
+            .validate()
+            .expect("defaults are valid");
     }
 
     #[test]
@@ -113,13 +145,23 @@ mod tests {
             ("voxel_mm", |p| p.voxel_mm = 0.0),
             ("voxel_mm", |p| p.voxel_mm = f32::NAN),
             ("blend_fraction", |p| p.blend_fraction = -0.1),
-            ("cartilage_ring_spacing_mm", |p| p.cartilage_ring_spacing_mm = 1.0),
-            ("cartilage_ring_width_mm", |p| p.cartilage_ring_width_mm = 7.0),
-            ("cartilage_ring_depth_mm", |p| p.cartilage_ring_depth_mm = f32::INFINITY),
+            ("cartilage_ring_spacing_mm", |p| {
+                p.cartilage_ring_spacing_mm = 1.0
+            }),
+            ("cartilage_ring_width_mm", |p| {
+                p.cartilage_ring_width_mm = 7.0
+            }),
+            ("cartilage_ring_depth_mm", |p| {
+                p.cartilage_ring_depth_mm = f32::INFINITY
+            }),
             ("membranous_flattening", |p| p.membranous_flattening = 0.5),
             ("mucosa_amplitude_mm", |p| p.mucosa_amplitude_mm = -1.0),
-            ("mucosa_frequency_per_mm", |p| p.mucosa_frequency_per_mm = 0.0),
-            ("simplify_error_fraction", |p| p.simplify_error_fraction = 0.2),
+            ("mucosa_frequency_per_mm", |p| {
+                p.mucosa_frequency_per_mm = 0.0
+            }),
+            ("simplify_error_fraction", |p| {
+                p.simplify_error_fraction = 0.2
+            }),
             ("simplify_max_error_mm", |p| p.simplify_max_error_mm = -0.1),
         ];
         for (field, spoil) in cases {

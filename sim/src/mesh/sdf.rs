@@ -289,8 +289,9 @@ impl LumenField {
             .iter()
             .flat_map(|b| b.radii_mm.iter().copied())
             .fold(f32::INFINITY, f32::min);
-        let amplitude_mm =
-            params.mucosa_amplitude_mm.min(MAX_MODULATION_FRACTION * r_min_tree);
+        let amplitude_mm = params
+            .mucosa_amplitude_mm
+            .min(MAX_MODULATION_FRACTION * r_min_tree);
         let undulation = (amplitude_mm > 0.0).then(|| {
             let mut rng = seed::stream(tree.seed, "mesh.noise", 0);
             Undulation {
@@ -303,7 +304,13 @@ impl LumenField {
 
         let mut segments = Vec::new();
         for (bi, b) in tree.branches.iter().enumerate() {
-            push_branch_segments(&mut segments, bi as u32, b, tree.branches[bi].generation, params);
+            push_branch_segments(
+                &mut segments,
+                bi as u32,
+                b,
+                tree.branches[bi].generation,
+                params,
+            );
         }
 
         // Bounds that make the cell plans exact near the surface.
@@ -369,7 +376,9 @@ impl LumenField {
     pub(crate) fn plan_at(&self, p: Vec3) -> Option<&Plan> {
         let s = 1.0 / self.cell_mm();
         let c = [(p.x * s).floor(), (p.y * s).floor(), (p.z * s).floor()];
-        if c.iter().any(|v| !v.is_finite() || v.abs() >= (1 << 20) as f32) {
+        if c.iter()
+            .any(|v| !v.is_finite() || v.abs() >= (1 << 20) as f32)
+        {
             return None;
         }
         self.cell(cell_key([c[0] as i32, c[1] as i32, c[2] as i32]))
@@ -632,7 +641,11 @@ impl LumenField {
         for j in junction_ids {
             let jn = &self.junctions[j as usize];
             let m0 = members.len() as u32;
-            members.extend(jn.members.iter().filter_map(|&b| run_of(b).map(|r| r as u32)));
+            members.extend(
+                jn.members
+                    .iter()
+                    .filter_map(|&b| run_of(b).map(|r| r as u32)),
+            );
             groups.push((jn.blend_mm, m0, members.len() as u32));
         }
         // Branches in no junction (a tree of one branch) form groups of their own.
@@ -685,10 +698,18 @@ fn check_tree(tree: &AirwayTree) -> Result<(), MeshError> {
             )));
         }
         if let Some(r) = b.radii_mm.iter().find(|r| !(r.is_finite() && **r > 0.0)) {
-            return Err(bad(format!("has radius {r}; radii must be positive and finite")));
+            return Err(bad(format!(
+                "has radius {r}; radii must be positive and finite"
+            )));
         }
-        if let Some(c) = b.children.iter().find(|&&c| c as usize >= n || c as usize == i) {
-            return Err(bad(format!("lists child {c}, which is not another branch of the tree")));
+        if let Some(c) = b
+            .children
+            .iter()
+            .find(|&&c| c as usize >= n || c as usize == i)
+        {
+            return Err(bad(format!(
+                "lists child {c}, which is not another branch of the tree"
+            )));
         }
     }
     Ok(())
@@ -752,7 +773,11 @@ fn push_branch_segments(
         let wall = has_wall.then(|| {
             let posterior = (Vec3::Y - axis * axis.y).normalize_or_zero();
             let smooth_mm = 0.5 * params.membranous_flattening * r_branch_max;
-            let ring_depth = if ring_first <= ring_last { ring_depth_mm } else { 0.0 };
+            let ring_depth = if ring_first <= ring_last {
+                ring_depth_mm
+            } else {
+                0.0
+            };
             lipschitz += ring_depth
                 * (RING_SLOPE_U * (1.0 + 0.6 * slope) / r_branch_min
                     + PI / params.cartilage_ring_width_mm);

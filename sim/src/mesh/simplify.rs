@@ -153,10 +153,7 @@ pub(crate) fn simplify(
             out_pos.push(*p);
         }
     }
-    let out_tris = tris
-        .iter()
-        .map(|t| t.map(|v| remap[v as usize]))
-        .collect();
+    let out_tris = tris.iter().map(|t| t.map(|v| remap[v as usize])).collect();
     (out_pos, out_tris)
 }
 
@@ -169,8 +166,8 @@ struct Region {
 /// Groups triangles by the region holding their centroid, in region key order.
 fn region_groups(positions: &[Vec3], tris: &[[u32; 3]], region_mm: f32, shift: f32) -> Vec<Region> {
     let key = |t: &[u32; 3]| -> u64 {
-        let c = (positions[t[0] as usize] + positions[t[1] as usize] + positions[t[2] as usize])
-            / 3.0;
+        let c =
+            (positions[t[0] as usize] + positions[t[1] as usize] + positions[t[2] as usize]) / 3.0;
         let r = (c / region_mm + Vec3::splat(shift)).floor();
         let f = |v: f32| ((v as i64) + (1 << 20)) as u64 & 0x1f_ffff;
         (f(r.x) << 42) | (f(r.y) << 21) | f(r.z)
@@ -226,7 +223,10 @@ struct RegionOut {
 }
 
 /// Sequential quadric-error simplification of one region with its frozen seam vertices.
-#[expect(clippy::too_many_arguments, reason = "one call site; the pieces are the shared mesh")]
+#[expect(
+    clippy::too_many_arguments,
+    reason = "one call site; the pieces are the shared mesh"
+)]
 fn simplify_region(
     positions: &[Vec3],
     quadrics: &[Quadric],
@@ -380,7 +380,13 @@ fn simplify_region(
                 continue;
             }
             let old = tri.map(|i| pos[i as usize]);
-            let new = tri.map(|i| if i as usize == from { p_to } else { pos[i as usize] });
+            let new = tri.map(|i| {
+                if i as usize == from {
+                    p_to
+                } else {
+                    pos[i as usize]
+                }
+            });
             let n_old = (old[1] - old[0]).cross(old[2] - old[0]);
             let n_new = (new[1] - new[0]).cross(new[2] - new[0]);
             let n_new_unit = n_new.normalize_or_zero();

@@ -41,7 +41,9 @@ fn tree(branches: Vec<Branch>) -> AirwayTree {
 
 /// Points from `a` to `b`, `n` of them, evenly spaced.
 fn line(a: Vec3, b: Vec3, n: usize) -> Vec<Vec3> {
-    (0..n).map(|i| a.lerp(b, i as f32 / (n - 1) as f32)).collect()
+    (0..n)
+        .map(|i| a.lerp(b, i as f32 / (n - 1) as f32))
+        .collect()
 }
 
 /// A straight tube of radius 2 mm from z = 10 to z = −10 (a distal generation: no rings).
@@ -83,24 +85,60 @@ fn three_level() -> AirwayTree {
             line(Vec3::new(0.0, 0.0, 50.0), Vec3::ZERO, 6),
             vec![8.0, 8.0, 7.9, 7.8, 7.8, 7.7],
         ),
-        branch(1, Some("RMB"), Some(0), vec![3, 4], 1, line(Vec3::ZERO, rmb_end, 4), vec![
-            6.0, 5.9, 5.7, 5.5,
-        ]),
-        branch(2, Some("LMB"), Some(0), vec![5, 6], 1, line(Vec3::ZERO, lmb_end, 6), vec![
-            5.0, 5.0, 4.9, 4.9, 4.8, 4.8,
-        ]),
-        branch(3, None, Some(1), vec![], 2, child(rmb_end, tilt(dir(25.0, -1.0), -0.6)), vec![
-            3.6, 3.5, 3.5, 3.4,
-        ]),
-        branch(4, None, Some(1), vec![], 2, child(rmb_end, tilt(dir(25.0, -1.0), 0.6)), vec![
-            3.6, 3.5, 3.5, 3.4,
-        ]),
-        branch(5, None, Some(2), vec![], 2, child(lmb_end, tilt(dir(45.0, 1.0), -0.6)), vec![
-            3.2, 3.1, 3.1, 3.0,
-        ]),
-        branch(6, None, Some(2), vec![], 2, child(lmb_end, tilt(dir(45.0, 1.0), 0.6)), vec![
-            3.2, 3.1, 3.1, 3.0,
-        ]),
+        branch(
+            1,
+            Some("RMB"),
+            Some(0),
+            vec![3, 4],
+            1,
+            line(Vec3::ZERO, rmb_end, 4),
+            vec![6.0, 5.9, 5.7, 5.5],
+        ),
+        branch(
+            2,
+            Some("LMB"),
+            Some(0),
+            vec![5, 6],
+            1,
+            line(Vec3::ZERO, lmb_end, 6),
+            vec![5.0, 5.0, 4.9, 4.9, 4.8, 4.8],
+        ),
+        branch(
+            3,
+            None,
+            Some(1),
+            vec![],
+            2,
+            child(rmb_end, tilt(dir(25.0, -1.0), -0.6)),
+            vec![3.6, 3.5, 3.5, 3.4],
+        ),
+        branch(
+            4,
+            None,
+            Some(1),
+            vec![],
+            2,
+            child(rmb_end, tilt(dir(25.0, -1.0), 0.6)),
+            vec![3.6, 3.5, 3.5, 3.4],
+        ),
+        branch(
+            5,
+            None,
+            Some(2),
+            vec![],
+            2,
+            child(lmb_end, tilt(dir(45.0, 1.0), -0.6)),
+            vec![3.2, 3.1, 3.1, 3.0],
+        ),
+        branch(
+            6,
+            None,
+            Some(2),
+            vec![],
+            2,
+            child(lmb_end, tilt(dir(45.0, 1.0), 0.6)),
+            vec![3.2, 3.1, 3.1, 3.0],
+        ),
     ])
 }
 
@@ -176,7 +214,11 @@ fn assert_centerline_inside(t: &AirwayTree, params: &MeshParams, mesh: &TriMesh)
                 }
             }
             let dist = distance_to_mesh(mesh, c);
-            assert!(dist >= 0.6 * r, "branch {} point {c}: wall at {dist} < 0.6 × {r}", b.id);
+            assert!(
+                dist >= 0.6 * r,
+                "branch {} point {c}: wall at {dist} < 0.6 × {r}",
+                b.id
+            );
         }
     }
 }
@@ -219,14 +261,22 @@ fn straight_tube_vertices_lie_at_the_radius() {
         assert!((0.0..=20.0).contains(&along), "along {along}");
         assert!((0.0..2.0 * PI).contains(&around), "around {around}");
         if p.z.abs() < 9.0 {
-            assert!((along - (10.0 - p.z)).abs() < 1e-3, "along {along} at z {}", p.z);
+            assert!(
+                (along - (10.0 - p.z)).abs() < 1e-3,
+                "along {along} at z {}",
+                p.z
+            );
         }
     }
     // Volume of a capsule: to 1 % straight from the grid, and to the simplification's chords
     // (at most 2 × its tolerance over the radius) after it.
     let capsule = PI * 4.0 * 20.0 + 4.0 / 3.0 * PI * 8.0;
     let rel = (r.signed_volume_mm3 as f32 - capsule).abs() / capsule;
-    assert!(rel < 2.0 * params.simplify_error_fraction, "volume {} vs {capsule}", r.signed_volume_mm3);
+    assert!(
+        rel < 2.0 * params.simplify_error_fraction,
+        "volume {} vs {capsule}",
+        r.signed_volume_mm3
+    );
     let unsimplified = MeshParams {
         simplify_error_fraction: 0.0,
         ..params.clone()
@@ -234,14 +284,21 @@ fn straight_tube_vertices_lie_at_the_radius() {
     let full = build(&t, &unsimplified).expect("mesh");
     let r_full = assert_valid(&full, "tube, not simplified");
     let rel = (r_full.signed_volume_mm3 as f32 - capsule).abs() / capsule;
-    assert!(rel < 0.01, "volume {} vs {capsule}", r_full.signed_volume_mm3);
+    assert!(
+        rel < 0.01,
+        "volume {} vs {capsule}",
+        r_full.signed_volume_mm3
+    );
     assert!(full.triangle_count() > mesh.triangle_count());
     // Outward triangles agree with the field normals.
     for t in 0..mesh.triangle_count() {
         let [a, b, c] = mesh.triangle_positions(t);
         let n = (b - a).cross(c - a);
         let [i, _, _] = mesh.triangles[t];
-        assert!(n.dot(mesh.normals[i as usize]) > 0.0, "triangle {t} faces inwards");
+        assert!(
+            n.dot(mesh.normals[i as usize]) > 0.0,
+            "triangle {t} faces inwards"
+        );
     }
     assert!(self_intersections(&mesh, 10).is_empty());
 }
@@ -264,7 +321,10 @@ fn around_angle_turns_once_around_the_tube() {
             expect += 2.0 * PI;
         }
         let diff = (uv[1] - expect).abs();
-        assert!(diff < 1e-3 || (diff - 2.0 * PI).abs() < 1e-3, "{uv:?} vs {expect} at {p}");
+        assert!(
+            diff < 1e-3 || (diff - 2.0 * PI).abs() < 1e-3,
+            "{uv:?} vs {expect} at {p}"
+        );
     }
 }
 
@@ -277,7 +337,10 @@ fn y_bifurcation_is_one_closed_sphere() {
     assert_eq!(r.components, 1, "{r:?}");
     assert_eq!(r.euler_characteristic, 2, "{r:?}");
     assert!(self_intersections(&mesh, 10).is_empty());
-    assert_eq!(stats.requested_bricks, 0, "culling bound needed fix-ups: {stats:?}");
+    assert_eq!(
+        stats.requested_bricks, 0,
+        "culling bound needed fix-ups: {stats:?}"
+    );
     // Far ends belong to their own daughters.
     let dir = |s: f32| Vec3::new(s * 35f32.to_radians().sin(), 0.0, -35f32.to_radians().cos());
     for (p, &b) in mesh.positions_mm.iter().zip(&mesh.branch_ids) {
@@ -302,7 +365,10 @@ fn three_level_tree_is_valid_and_keeps_its_centerlines_inside() {
     let r = assert_valid(&mesh, "three-level");
     assert_eq!(r.genus(), Some(0), "{r:?}");
     assert!(self_intersections(&mesh, 10).is_empty());
-    assert_eq!(stats.requested_bricks, 0, "culling bound needed fix-ups: {stats:?}");
+    assert_eq!(
+        stats.requested_bricks, 0,
+        "culling bound needed fix-ups: {stats:?}"
+    );
     assert_centerline_inside(&t, &params, &mesh);
     // Every branch owns part of the surface.
     for b in 0..t.branches.len() as u32 {
@@ -345,26 +411,44 @@ fn trachea_has_c_shaped_rings_and_a_flat_posterior_wall() {
     let gap = 3.0 * spacing;
     let a_ring = wall(ring, anterior);
     let a_gap = wall(gap, anterior);
-    assert!((a_gap - radius(gap)).abs() < 0.01, "anterior wall {a_gap} vs {}", radius(gap));
+    assert!(
+        (a_gap - radius(gap)).abs() < 0.01,
+        "anterior wall {a_gap} vs {}",
+        radius(gap)
+    );
     assert!(
         (a_ring - (radius(ring) - depth)).abs() < 0.01,
         "anterior ridge at {a_ring}, expected {}",
         radius(ring) - depth
     );
-    assert!((wall(ring, lateral) - a_ring).abs() < 0.01, "rings cover the sides");
+    assert!(
+        (wall(ring, lateral) - a_ring).abs() < 0.01,
+        "rings cover the sides"
+    );
     // The membranous wall: no ridge, and flat at (1 − flattening) × r.
     let p_ring = wall(ring, posterior);
     let p_gap = wall(gap, posterior);
     let flat = (1.0 - params.membranous_flattening) * radius(gap);
-    assert!((p_gap - flat).abs() < 0.01, "posterior wall at {p_gap}, flat at {flat}");
+    assert!(
+        (p_gap - flat).abs() < 0.01,
+        "posterior wall at {p_gap}, flat at {flat}"
+    );
     let flat_ring = (1.0 - params.membranous_flattening) * radius(ring);
-    assert!((p_ring - flat_ring).abs() < 0.01, "posterior ridge: {p_ring} vs {flat_ring}");
+    assert!(
+        (p_ring - flat_ring).abs() < 0.01,
+        "posterior ridge: {p_ring} vs {flat_ring}"
+    );
     // Flat means a chord: wall points across the posterior side share one y.
     let y_at = |x: f32| {
         let d = Vec3::new(x, flat, 0.0).normalize();
         wall(gap, d) * d.y
     };
-    assert!((y_at(3.0) - y_at(0.0)).abs() < 0.01, "{} vs {}", y_at(3.0), y_at(0.0));
+    assert!(
+        (y_at(3.0) - y_at(0.0)).abs() < 0.01,
+        "{} vs {}",
+        y_at(3.0),
+        y_at(0.0)
+    );
     // No ring within one radius of the top: the first ridge is ring k = 1 at 1.5 × spacing.
     assert!((wall(0.5 * spacing + 2.0, anterior) - radius(5.0)).abs() < 0.01);
     assert!((wall(1.5 * spacing, anterior) - (radius(9.0) - depth)).abs() < 0.01);
@@ -408,7 +492,10 @@ fn undulation_follows_the_tree_seed() {
     let a = build(&t, &params).expect("mesh");
     t.seed = 8;
     let b = build(&t, &params).expect("mesh");
-    assert_ne!(a.positions_mm, b.positions_mm, "the seed must move the mucosa");
+    assert_ne!(
+        a.positions_mm, b.positions_mm,
+        "the seed must move the mucosa"
+    );
     assert_valid(&b, "seed 8");
     // The undulation is low: every vertex within amplitude + interpolation error of the radius.
     for p in &b.positions_mm {
@@ -423,7 +510,11 @@ fn undulation_follows_the_tree_seed() {
     };
     let c = build(&t, &smooth).expect("mesh");
     t.seed = 9;
-    assert_eq!(c, build(&t, &smooth).expect("mesh"), "no undulation: the seed is unused");
+    assert_eq!(
+        c,
+        build(&t, &smooth).expect("mesh"),
+        "no undulation: the seed is unused"
+    );
 }
 
 #[test]
@@ -437,7 +528,10 @@ fn bad_input_gives_errors_not_panics() {
 
     let mut t = straight_tube();
     t.branches.clear();
-    assert!(matches!(build(&t, &MeshParams::default()), Err(MeshError::EmptyTree)));
+    assert!(matches!(
+        build(&t, &MeshParams::default()),
+        Err(MeshError::EmptyTree)
+    ));
 
     let spoilers: [(&str, fn(&mut Branch)); 5] = [
         ("radii", |b| {
@@ -456,13 +550,24 @@ fn bad_input_gives_errors_not_panics() {
         spoil(&mut t.branches[0]);
         let err = build(&t, &MeshParams::default()).expect_err(what);
         let msg = err.to_string();
-        assert!(msg.contains("branch 0") && msg.contains(what), "{what}: {msg}");
+        assert!(
+            msg.contains("branch 0") && msg.contains(what),
+            "{what}: {msg}"
+        );
     }
 }
 
 #[test]
 fn single_point_branch_is_a_sphere() {
-    let t = tree(vec![branch(0, None, None, vec![], 4, vec![Vec3::new(1.0, 2.0, 3.0)], vec![1.5])]);
+    let t = tree(vec![branch(
+        0,
+        None,
+        None,
+        vec![],
+        4,
+        vec![Vec3::new(1.0, 2.0, 3.0)],
+        vec![1.5],
+    )]);
     let mesh = build(&t, &smooth_params()).expect("mesh");
     let r = assert_valid(&mesh, "sphere");
     assert_eq!(r.genus(), Some(0));

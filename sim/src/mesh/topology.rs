@@ -96,10 +96,12 @@ pub fn check(mesh: &TriMesh) -> TopologyReport {
     let mut half: Vec<u64> = valid
         .par_iter()
         .flat_map_iter(|t| {
-            [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])].into_iter().map(|(a, b)| {
-                let (lo, hi, rev) = if a < b { (a, b, 0) } else { (b, a, 1) };
-                (u64::from(lo) << 33) | (u64::from(hi) << 1) | rev
-            })
+            [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])]
+                .into_iter()
+                .map(|(a, b)| {
+                    let (lo, hi, rev) = if a < b { (a, b, 0) } else { (b, a, 1) };
+                    (u64::from(lo) << 33) | (u64::from(hi) << 1) | rev
+                })
         })
         .collect();
     half.par_sort_unstable();
@@ -175,12 +177,15 @@ pub fn check(mesh: &TriMesh) -> TopologyReport {
         .filter(|&v| start[v as usize] != start[v as usize + 1] && find(&mut parent, v) == v)
         .count();
     let referenced = nv - report.unreferenced_vertices;
-    report.euler_characteristic =
-        referenced as i64 - report.edges as i64 + valid.len() as i64;
+    report.euler_characteristic = referenced as i64 - report.edges as i64 + valid.len() as i64;
 
     // Degeneracy and signed volume (f64, about the centroid for precision).
     let centroid = if nv > 0 {
-        mesh.positions_mm.iter().map(|p| p.as_dvec3()).sum::<DVec3>() / nv as f64
+        mesh.positions_mm
+            .iter()
+            .map(|p| p.as_dvec3())
+            .sum::<DVec3>()
+            / nv as f64
     } else {
         DVec3::ZERO
     };
@@ -196,7 +201,10 @@ pub fn check(mesh: &TriMesh) -> TopologyReport {
                 .max((a - c).length_squared());
             let repeated = t[0] == t[1] || t[1] == t[2] || t[2] == t[0];
             let deg = repeated || !finite || cross <= 1e-10 * longest;
-            (usize::from(deg), if finite { a.dot(b.cross(c)) / 6.0 } else { 0.0 })
+            (
+                usize::from(deg),
+                if finite { a.dot(b.cross(c)) / 6.0 } else { 0.0 },
+            )
         })
         .reduce(|| (0, 0.0), |x, y| (x.0 + y.0, x.1 + y.1));
     report.degenerate_triangles = degenerate;
@@ -347,8 +355,12 @@ fn triangles_intersect(mesh: &TriMesh, ta: [u32; 3], tb: [u32; 3]) -> bool {
         }
         2 => {
             // A fold-over: coplanar, with both opposite corners on the same side of the edge.
-            let i_opp = (0..3).find(|&i| shared.iter().all(|s| s.0 != i)).unwrap_or(0);
-            let j_opp = (0..3).find(|&j| shared.iter().all(|s| s.1 != j)).unwrap_or(0);
+            let i_opp = (0..3)
+                .find(|&i| shared.iter().all(|s| s.0 != i))
+                .unwrap_or(0);
+            let j_opp = (0..3)
+                .find(|&j| shared.iter().all(|s| s.1 != j))
+                .unwrap_or(0);
             let (e0, e1) = (pa[shared[0].0], pa[shared[1].0]);
             let n = (e1 - e0).cross(pa[i_opp] - e0);
             let off_plane = n.normalize_or_zero().dot(pb[j_opp] - e0).abs();
@@ -445,7 +457,8 @@ mod tests {
         // Two tetrahedra sharing one corner: edge-manifold but a pinched vertex.
         let mut m = tetra();
         m.positions_mm.extend([-Vec3::X, -Vec3::Y, -Vec3::Z]);
-        m.triangles.extend([[0, 4, 5], [0, 6, 4], [0, 5, 6], [4, 6, 5]]);
+        m.triangles
+            .extend([[0, 4, 5], [0, 6, 4], [0, 5, 6], [4, 6, 5]]);
         let r = check(&m);
         assert_eq!(r.non_manifold_vertices, 1, "{r:?}");
         assert_eq!(r.components, 1);
@@ -461,8 +474,10 @@ mod tests {
         let mut m = tetra();
         let far = tetra();
         let base = m.positions_mm.len() as u32;
-        m.positions_mm.extend(far.positions_mm.iter().map(|p| *p + Vec3::splat(5.0)));
-        m.triangles.extend(far.triangles.iter().map(|t| t.map(|i| i + base)));
+        m.positions_mm
+            .extend(far.positions_mm.iter().map(|p| *p + Vec3::splat(5.0)));
+        m.triangles
+            .extend(far.triangles.iter().map(|t| t.map(|i| i + base)));
         assert!(self_intersections(&m, 10).is_empty());
         for p in &mut m.positions_mm[base as usize..] {
             *p -= Vec3::splat(5.0) - Vec3::splat(0.2);

@@ -401,7 +401,8 @@ impl DepthRenderer {
             }
             None => {
                 let w = self.camera.width as usize;
-                for (depth_block, dir_block) in depth_mm.chunks_mut(w * TILE).zip(dirs.chunks(w * TILE))
+                for (depth_block, dir_block) in
+                    depth_mm.chunks_mut(w * TILE).zip(dirs.chunks(w * TILE))
                 {
                     view.cast_block(scene, dir_block, w, |i, r| {
                         depth_block[i] = r.map_or(0.0, |(h, _)| h.t_mm * dir_block[i].z);
