@@ -184,9 +184,11 @@ struct BrickOut {
     key: u64,
     forced: u64,
     refined: u64,
-    /// Codes of the surface vertices this brick owns, ascending, and their positions.
+    /// Codes of the surface vertices this brick owns, ascending, their positions, and the
+    /// thinnest airway radius of the hash cell each lies in.
     owned_codes: Vec<u16>,
     owned_pos: Vec<Vec3>,
+    owned_r: Vec<f32>,
     /// Triangles as vertex references: owner offset (3 bits, x/y/z) << 12 | local code.
     tris: Vec<[u16; 3]>,
     /// Coarse cubes other bricks must refine: (brick key, mask).
@@ -214,6 +216,8 @@ pub struct MeshStats {
 /// An extracted surface: positions, triangles and the extraction counters.
 pub(crate) struct RawMesh {
     pub(crate) positions: Vec<Vec3>,
+    /// Per vertex, the thinnest airway radius of its hash cell, mm.
+    pub(crate) radii_mm: Vec<f32>,
     pub(crate) triangles: Vec<[u32; 3]>,
     pub(crate) stats: MeshStats,
 }
@@ -301,11 +305,14 @@ pub(crate) fn extract(field: &LumenField) -> Result<RawMesh, MeshError> {
         triangles.extend(t?);
     }
     let mut positions = Vec::with_capacity(total);
+    let mut radii_mm = Vec::with_capacity(total);
     for r in &results {
         positions.extend_from_slice(&r.owned_pos);
+        radii_mm.extend_from_slice(&r.owned_r);
     }
     Ok(RawMesh {
         positions,
+        radii_mm,
         triangles,
         stats,
     })
@@ -553,6 +560,7 @@ fn process_brick(field: &LumenField, key: u64, forced: u64) -> BrickOut {
     let mut vid = [u16::MAX; 4096];
     let mut owned_codes: Vec<u16> = Vec::new();
     let mut owned_pos: Vec<Vec3> = Vec::new();
+    let mut owned_r: Vec<f32> = Vec::new();
     let mut tris: Vec<[u16; 3]> = Vec::new();
     let edge_ref = |lo: [i32; 3], dir: u8| -> u16 {
         let owner = u16::from(lo[0] == BRICK)
@@ -617,6 +625,9 @@ fn process_brick(field: &LumenField, key: u64, forced: u64) -> BrickOut {
                         vid[r as usize] = owned_codes.len() as u16;
                         owned_codes.push(r);
                         owned_pos.push(p);
+                        let slot = (((lo[0] / CELL) as usize * NC) + (lo[1] / CELL) as usize) * NC
+                            + (lo[2] / CELL) as usize;
+                        owned_r.push(plans[slot].map_or(f32::INFINITY, |pl| pl.r_min_mm));
                     }
                     (r, p)
                 };
@@ -641,6 +652,7 @@ fn process_brick(field: &LumenField, key: u64, forced: u64) -> BrickOut {
     let mut order: Vec<usize> = (0..owned_codes.len()).collect();
     order.sort_unstable_by_key(|&i| owned_codes[i]);
     let owned_pos = order.iter().map(|&i| owned_pos[i]).collect();
+    let owned_r = order.iter().map(|&i| owned_r[i]).collect();
     owned_codes.sort_unstable();
 
     BrickOut {
@@ -649,6 +661,7 @@ fn process_brick(field: &LumenField, key: u64, forced: u64) -> BrickOut {
         refined,
         owned_codes,
         owned_pos,
+        owned_r,
         tris,
         requests: requests.into_iter().collect(),
         evaluations,

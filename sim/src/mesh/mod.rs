@@ -122,12 +122,9 @@ pub fn build_with_stats(
         if params.simplify_error_fraction > 0.0 && params.simplify_max_error_mm > 0.0 {
             // The tolerance near a vertex: a fraction of the thinnest airway in its cell.
             let tolerance_mm: Vec<f32> = raw
-                .positions
-                .par_iter()
-                .map(|&p| {
-                    let r = field.plan_at(p).map_or(0.0, |plan| plan.r_min_mm);
-                    (params.simplify_error_fraction * r).min(params.simplify_max_error_mm)
-                })
+                .radii_mm
+                .iter()
+                .map(|&r| (params.simplify_error_fraction * r).min(params.simplify_max_error_mm))
                 .collect();
             let settings = simplify::Settings {
                 region_mm: 4.0 * field.cell_mm(),

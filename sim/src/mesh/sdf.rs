@@ -32,6 +32,7 @@ use std::f32::consts::PI;
 use glam::Vec3;
 use noise::{NoiseFn, OpenSimplex};
 use rand::Rng;
+use rayon::prelude::*;
 
 use super::{MeshError, MeshParams};
 use crate::anatomy::AirwayTree;
@@ -345,18 +346,6 @@ impl LumenField {
         Ok(field)
     }
 
-    #[doc(hidden)]
-    pub fn debug_stats(&self) -> String {
-        let segs: usize = self.cells.iter().map(|c| c.plan.segs.len()).sum();
-        let shell: Vec<&Cell> = self.cells.iter().filter(|c| c.shell).collect();
-        let shell_segs: usize = shell.iter().map(|c| c.plan.segs.len()).sum();
-        let max = self.cells.iter().map(|c| c.plan.segs.len()).max().unwrap_or(0);
-        let groups: usize = shell.iter().map(|c| c.plan.groups.len()).sum();
-        format!("cells {} (shell {}), segs/cell {:.1} (shell {:.1}, max {max}), groups/shell cell {:.1}, segments {}",
-            self.cells.len(), shell.len(), segs as f64 / self.cells.len() as f64,
-            shell_segs as f64 / shell.len() as f64, groups as f64 / shell.len() as f64, self.segments.len())
-    }
-
     /// Grid spacing the field's cells were built for, mm.
     pub fn voxel_mm(&self) -> f32 {
         self.voxel_mm
@@ -386,7 +375,7 @@ impl LumenField {
     }
 
     /// The plan that owns `p` (the cell containing it), if any.
-    pub(crate) fn plan_at(&self, p: Vec3) -> Option<&Plan> {
+    fn plan_at(&self, p: Vec3) -> Option<&Plan> {
         let s = 1.0 / self.cell_mm();
         let c = [(p.x * s).floor(), (p.y * s).floor(), (p.z * s).floor()];
         if c.iter().any(|v| !v.is_finite() || v.abs() >= (1 << 20) as f32) {
@@ -572,51 +561,54 @@ impl LumenField {
     fn build_cells(&self) -> Vec<Cell> {
         let cell = self.cell_mm();
         let half_diag = 0.5 * 3f32.sqrt() * cell;
-        let mut pairs: Vec<(u64, u32, bool)> = Vec::new();
-        for (si, s) in self.segments.iter().enumerate() {
-            let end = s.start + s.axis * s.len;
-            let grow = s.r_max + s.lipschitz_raw * half_diag + s.reach_mm;
-            let lo = s.start.min(end) - Vec3::splat(grow);
-            let hi = s.start.max(end) + Vec3::splat(grow);
-            let c0 = (lo / cell).floor();
-            let c1 = (hi / cell).floor();
-            let include = s.lipschitz_raw * half_diag + s.reach_mm;
-            let shell_in = -(s.inward_mm + s.lipschitz_raw * half_diag);
-            let shell_out = s.outward_mm + s.lipschitz_raw * half_diag;
-            for cx in c0.x as i32..=c1.x as i32 {
-                for cy in c0.y as i32..=c1.y as i32 {
-                    for cz in c0.z as i32..=c1.z as i32 {
-                        let centre = (Vec3::new(cx as f32, cy as f32, cz as f32) + 0.5) * cell;
-                        let d = s.raw_mm(centre);
-                        if d <= include {
-                            let shell = d >= shell_in && d <= shell_out;
-                            pairs.push((cell_key([cx, cy, cz]), si as u32, shell));
+        let mut pairs: Vec<(u64, u32, bool)> = self
+            .segments
+            .par_iter()
+            .enumerate()
+            .flat_map_iter(|(si, s)| {
+                let end = s.start + s.axis * s.len;
+                let grow = s.r_max + s.lipschitz_raw * half_diag + s.reach_mm;
+                let c0 = ((s.start.min(end) - Vec3::splat(grow)) / cell).floor();
+                let c1 = ((s.start.max(end) + Vec3::splat(grow)) / cell).floor();
+                let include = s.lipschitz_raw * half_diag + s.reach_mm;
+                let shell_in = -(s.inward_mm + s.lipschitz_raw * half_diag);
+                let shell_out = s.outward_mm + s.lipschitz_raw * half_diag;
+                let mut out = Vec::new();
+                for cx in c0.x as i32..=c1.x as i32 {
+                    for cy in c0.y as i32..=c1.y as i32 {
+                        for cz in c0.z as i32..=c1.z as i32 {
+                            let centre =
+                                (Vec3::new(cx as f32, cy as f32, cz as f32) + 0.5) * cell;
+                            let d = s.raw_mm(centre);
+                            if d <= include {
+                                let shell = d >= shell_in && d <= shell_out;
+                                out.push((cell_key([cx, cy, cz]), si as u32, shell));
+                            }
                         }
                     }
                 }
-            }
-        }
-        pairs.sort_unstable_by_key(|&(k, s, _)| (k, s));
-        let mut cells = Vec::new();
+                out
+            })
+            .collect();
+        pairs.par_sort_unstable_by_key(|&(k, s, _)| (k, s));
+        let mut ranges = Vec::new();
         let mut i = 0;
         while i < pairs.len() {
-            let key = pairs[i].0;
             let mut j = i;
-            let mut shell = false;
-            let mut segs = Vec::new();
-            while j < pairs.len() && pairs[j].0 == key {
-                shell |= pairs[j].2;
-                segs.push(pairs[j].1);
+            while j < pairs.len() && pairs[j].0 == pairs[i].0 {
                 j += 1;
             }
-            cells.push(Cell {
-                key,
-                shell,
-                plan: self.build_plan(segs),
-            });
+            ranges.push((i, j));
             i = j;
         }
-        cells
+        ranges
+            .par_iter()
+            .map(|&(i, j)| Cell {
+                key: pairs[i].0,
+                shell: pairs[i..j].iter().any(|p| p.2),
+                plan: self.build_plan(pairs[i..j].iter().map(|p| p.1).collect()),
+            })
+            .collect()
     }
 
     /// Groups a cell's segments into branch runs and junction groups.

@@ -22,6 +22,8 @@
 //! seams. Regions are processed in key order with a deterministic priority order (cost, then
 //! vertex ids), so the result does not depend on the thread count.
 
+use std::sync::atomic::{AtomicU32, Ordering};
+
 use glam::{DVec3, Vec3};
 use rayon::prelude::*;
 
@@ -78,7 +80,7 @@ pub(crate) struct Settings {
     pub(crate) max_edge_mm: f32,
 }
 
-/// Simplifies a closed manifold mesh in place; `tolerance_mm[v]` is the allowed error near `v`.
+/// Simplifies a closed manifold mesh; `tolerance_mm[v]` is the allowed error near `v`.
 /// Returns the new positions and triangles (vertices renumbered, unused ones dropped).
 pub(crate) fn simplify(
     positions: Vec<Vec3>,
@@ -86,10 +88,11 @@ pub(crate) fn simplify(
     tolerance_mm: &[f32],
     settings: Settings,
 ) -> (Vec<Vec3>, Vec<[u32; 3]>) {
+    let nv = positions.len();
     let mut tris = triangles;
     // Quadrics of the original surface, carried through both passes.
-    let mut quadrics = vec![[0.0f64; 10]; positions.len()];
-    let mut weights = vec![0.0f64; positions.len()];
+    let mut quadrics = vec![[0.0f64; 10]; nv];
+    let mut weights = vec![0.0f64; nv];
     for t in &tris {
         let [a, b, c] = t.map(|i| positions[i as usize].as_dvec3());
         let n = (b - a).cross(c - a);
@@ -104,24 +107,23 @@ pub(crate) fn simplify(
             weights[v as usize] += area2;
         }
     }
-    let mut alive = vec![true; positions.len()];
+    let mut alive = vec![true; nv];
+    // Region-local vertex numbers; each free vertex belongs to one region, so the regions write
+    // disjoint entries (and reset them when done).
+    let local_of: Vec<AtomicU32> = (0..nv).map(|_| AtomicU32::new(u32::MAX)).collect();
     for shift in [0.0, 0.5] {
-        let regions = region_groups(&positions, &tris, settings.region_mm, shift);
-        let outs: Vec<RegionOut> = regions
-            .par_iter()
-            .map(|g| {
-                simplify_region(
-                    &positions,
-                    &quadrics,
-                    &weights,
-                    tolerance_mm,
-                    &g.tris,
-                    &g.frozen_global,
-                    settings,
-                    &tris,
-                )
-            })
-            .collect();
+        let (regions, shared) = region_groups(&positions, &tris, settings.region_mm, shift);
+        let ctx = Context {
+            positions: &positions,
+            quadrics: &quadrics,
+            weights: &weights,
+            tolerance_mm,
+            tris: &tris,
+            shared: &shared,
+            local_of: &local_of,
+            settings,
+        };
+        let outs: Vec<RegionOut> = regions.par_iter().map(|g| simplify_region(&ctx, g)).collect();
         let mut next = Vec::with_capacity(tris.len());
         for out in outs {
             next.extend(out.tris);
@@ -136,35 +138,39 @@ pub(crate) fn simplify(
         tris = next;
     }
     // Renumber the survivors in their original order.
-    let mut remap = vec![u32::MAX; positions.len()];
-    let mut out_pos = Vec::new();
-    let mut used = vec![false; positions.len()];
+    let mut used = vec![false; nv];
     for t in &tris {
         for &v in t {
             used[v as usize] = true;
         }
     }
+    let mut remap = vec![u32::MAX; nv];
+    let mut out_pos = Vec::new();
     for (v, p) in positions.iter().enumerate() {
         if alive[v] && used[v] {
             remap[v] = out_pos.len() as u32;
             out_pos.push(*p);
         }
     }
-    let out_tris = tris
-        .iter()
-        .map(|t| t.map(|v| remap[v as usize]))
-        .collect();
+    let out_tris = tris.iter().map(|t| t.map(|v| remap[v as usize])).collect();
     (out_pos, out_tris)
 }
 
 /// One region's triangles (indices into the global triangle list) and its frozen vertices.
 struct Region {
     tris: Vec<u32>,
+    /// Vertices also used by other regions' triangles, ascending.
     frozen_global: Vec<u32>,
 }
 
-/// Groups triangles by the region holding their centroid, in region key order.
-fn region_groups(positions: &[Vec3], tris: &[[u32; 3]], region_mm: f32, shift: f32) -> Vec<Region> {
+/// Groups triangles by the region holding their centroid, in region key order; also returns
+/// which vertices are used by more than one region.
+fn region_groups(
+    positions: &[Vec3],
+    tris: &[[u32; 3]],
+    region_mm: f32,
+    shift: f32,
+) -> (Vec<Region>, Vec<bool>) {
     let key = |t: &[u32; 3]| -> u64 {
         let c = (positions[t[0] as usize] + positions[t[1] as usize] + positions[t[2] as usize])
             / 3.0;
@@ -173,33 +179,38 @@ fn region_groups(positions: &[Vec3], tris: &[[u32; 3]], region_mm: f32, shift: f
         (f(r.x) << 42) | (f(r.y) << 21) | f(r.z)
     };
     let keys: Vec<u64> = tris.par_iter().map(key).collect();
-    // Which region each vertex belongs to, or u64::MAX when it is shared by several.
-    let mut vregion = vec![u64::MAX - 1; positions.len()];
+    const UNSET: u64 = u64::MAX - 1;
+    let mut vregion = vec![UNSET; positions.len()];
     for (t, &k) in tris.iter().zip(&keys) {
         for &v in t {
             let r = &mut vregion[v as usize];
-            if *r == u64::MAX - 1 {
+            if *r == UNSET {
                 *r = k;
             } else if *r != k {
                 *r = u64::MAX;
             }
         }
     }
-    let mut order: Vec<u32> = (0..tris.len() as u32).collect();
-    order.par_sort_by_key(|&t| (keys[t as usize], t));
+    let shared: Vec<bool> = vregion.iter().map(|&r| r == u64::MAX).collect();
+    let mut order: Vec<(u64, u32)> = keys
+        .iter()
+        .enumerate()
+        .map(|(t, &k)| (k, t as u32))
+        .collect();
+    order.par_sort_unstable();
     let mut groups = Vec::new();
     let mut i = 0;
     while i < order.len() {
-        let k = keys[order[i] as usize];
+        let k = order[i].0;
         let mut j = i;
-        while j < order.len() && keys[order[j] as usize] == k {
+        while j < order.len() && order[j].0 == k {
             j += 1;
         }
-        let members = order[i..j].to_vec();
+        let members: Vec<u32> = order[i..j].iter().map(|e| e.1).collect();
         let mut frozen: Vec<u32> = members
             .iter()
             .flat_map(|&t| tris[t as usize])
-            .filter(|&v| vregion[v as usize] == u64::MAX)
+            .filter(|&v| shared[v as usize])
             .collect();
         frozen.sort_unstable();
         frozen.dedup();
@@ -209,7 +220,19 @@ fn region_groups(positions: &[Vec3], tris: &[[u32; 3]], region_mm: f32, shift: f
         });
         i = j;
     }
-    groups
+    (groups, shared)
+}
+
+/// The shared, read-only state of one simplification pass.
+struct Context<'a> {
+    positions: &'a [Vec3],
+    quadrics: &'a [Quadric],
+    weights: &'a [f64],
+    tolerance_mm: &'a [f32],
+    tris: &'a [[u32; 3]],
+    shared: &'a [bool],
+    local_of: &'a [AtomicU32],
+    settings: Settings,
 }
 
 /// What one region produced.
@@ -222,68 +245,82 @@ struct RegionOut {
     merged: Vec<(u32, Quadric, f64)>,
 }
 
+/// Largest fan a vertex may have; larger fans are left alone (and collapses that would make
+/// one are refused), which keeps the per-vertex triangle lists in one flat array.
+const FAN: usize = 16;
+
 /// Quadric-error simplification of one region with its frozen seam vertices.
 ///
 /// Rather than a priority queue (several times slower here), a few sweeps over the vertices in
-/// index order with a rising error threshold: a vertex next to a collapse waits for the next
+/// a fixed order with a rising error threshold: a vertex next to a collapse waits for the next
 /// sweep, which approximates cheapest-first order (as in Sp4cerat's fast quadric simplifier).
-#[expect(clippy::too_many_arguments, reason = "one call site; the pieces are the shared mesh")]
-fn simplify_region(
-    positions: &[Vec3],
-    quadrics: &[Quadric],
-    weights: &[f64],
-    tolerance_mm: &[f32],
-    region_tris: &[u32],
-    frozen_global: &[u32],
-    settings: Settings,
-    all_tris: &[[u32; 3]],
-) -> RegionOut {
-    let mut global: Vec<u32> = region_tris
-        .iter()
-        .flat_map(|&t| all_tris[t as usize])
-        .collect();
-    global.sort_unstable();
-    global.dedup();
-    let local = |g: u32| global.binary_search(&g).unwrap_or(usize::MAX) as u32;
+fn simplify_region(ctx: &Context<'_>, region: &Region) -> RegionOut {
+    // Local numbering: the frozen vertices first (ascending), then the others as met.
+    let mut global: Vec<u32> = region.frozen_global.clone();
+    let n_frozen = global.len();
+    let mut tris: Vec<[u32; 3]> = Vec::with_capacity(region.tris.len());
+    for &t in &region.tris {
+        let mut lt = [0u32; 3];
+        for (slot, &g) in lt.iter_mut().zip(&ctx.tris[t as usize]) {
+            *slot = if ctx.shared[g as usize] {
+                region.frozen_global.binary_search(&g).unwrap_or(0) as u32
+            } else {
+                let cell = &ctx.local_of[g as usize];
+                let l = cell.load(Ordering::Relaxed);
+                if l == u32::MAX {
+                    let l = global.len() as u32;
+                    cell.store(l, Ordering::Relaxed);
+                    global.push(g);
+                    l
+                } else {
+                    l
+                }
+            };
+        }
+        tris.push(lt);
+    }
+    for &g in &global[n_frozen..] {
+        ctx.local_of[g as usize].store(u32::MAX, Ordering::Relaxed);
+    }
     let n = global.len();
-    let pos: Vec<Vec3> = global.iter().map(|&g| positions[g as usize]).collect();
+    let pos: Vec<Vec3> = global.iter().map(|&g| ctx.positions[g as usize]).collect();
     let pos_d: Vec<DVec3> = pos.iter().map(|p| p.as_dvec3()).collect();
-    let mut q: Vec<Quadric> = global.iter().map(|&g| quadrics[g as usize]).collect();
-    let mut w: Vec<f64> = global.iter().map(|&g| weights[g as usize]).collect();
-    // Each vertex's own quadric error at its own position (it never moves).
+    let mut q: Vec<Quadric> = global.iter().map(|&g| ctx.quadrics[g as usize]).collect();
+    let mut w: Vec<f64> = global.iter().map(|&g| ctx.weights[g as usize]).collect();
+    // Each vertex's own quadric error at its own position (vertices never move).
     let mut own: Vec<f64> = (0..n).map(|v| eval(&q[v], pos_d[v])).collect();
     let tol2: Vec<f64> = global
         .iter()
-        .map(|&g| f64::from(tolerance_mm[g as usize]).powi(2))
+        .map(|&g| f64::from(ctx.tolerance_mm[g as usize]).powi(2))
         .collect();
-    let mut frozen = vec![false; n];
-    for &g in frozen_global {
-        let l = local(g) as usize;
-        if l < n {
-            frozen[l] = true;
-        }
-    }
-    let mut tris: Vec<[u32; 3]> = region_tris
-        .iter()
-        .map(|&t| all_tris[t as usize].map(local))
-        .collect();
-    let mut tri_alive = vec![true; tris.len()];
-    let mut vtris: Vec<Vec<u32>> = vec![Vec::new(); n];
+    let mut frozen: Vec<bool> = (0..n).map(|v| v < n_frozen).collect();
+    // Flat fans: the triangles around each vertex, at most FAN of them.
+    let mut fan = vec![0u32; n * FAN];
+    let mut fan_len = vec![0u8; n];
     for (ti, t) in tris.iter().enumerate() {
         for &v in t {
-            vtris[v as usize].push(ti as u32);
+            let v = v as usize;
+            let len = fan_len[v] as usize;
+            if len < FAN {
+                fan[v * FAN + len] = ti as u32;
+                fan_len[v] += 1;
+            } else {
+                frozen[v] = true;
+            }
         }
     }
+    let mut tri_alive = vec![true; tris.len()];
     let mut alive = vec![true; n];
     let mut dirty = vec![false; n];
+    let mut settled = vec![false; n];
     let mut removed = Vec::new();
     let mut touched = vec![false; n];
-    let max_edge2 = settings.max_edge_mm * settings.max_edge_mm;
+    let max_edge2 = ctx.settings.max_edge_mm * ctx.settings.max_edge_mm;
 
     // The neighbours of `v` in a closed oriented fan: the vertex after `v` in each triangle.
-    fn ring(vtris: &[Vec<u32>], tris: &[[u32; 3]], v: usize, out: &mut Vec<u32>) {
-        out.clear();
-        for &t in &vtris[v] {
+    let ring = |fan: &[u32], fan_len: &[u8], tris: &[[u32; 3]], v: usize, out: &mut [u32; FAN]| {
+        let len = fan_len[v] as usize;
+        for (slot, &t) in out.iter_mut().zip(&fan[v * FAN..v * FAN + len]) {
             let tri = tris[t as usize];
             let k = if tri[0] as usize == v {
                 1
@@ -292,16 +329,15 @@ fn simplify_region(
             } else {
                 0
             };
-            out.push(tri[k]);
+            *slot = tri[k];
         }
-    }
-    let mut nv: Vec<u32> = Vec::new();
-    let mut nu: Vec<u32> = Vec::new();
-    let mut cands: Vec<(f64, u32)> = Vec::new();
+        len
+    };
+    let mut nv = [0u32; FAN];
+    let mut nu = [0u32; FAN];
+    let mut cands: Vec<(f64, u32)> = Vec::with_capacity(FAN);
     // Error thresholds of the sweeps, as fractions of the tolerance squared.
-    const SCHEDULE: [f64; 7] = [1.0 / 64.0, 1.0 / 16.0, 0.25, 1.0, 1.0, 1.0, 1.0];
-    // A vertex that found no collapse at the full threshold is settled until its fan changes.
-    let mut settled = vec![false; n];
+    const SCHEDULE: [f64; 6] = [1.0 / 16.0, 0.25, 1.0, 1.0, 1.0, 1.0];
     for (pass, &fraction) in SCHEDULE.iter().enumerate() {
         dirty.iter_mut().for_each(|d| *d = false);
         let mut collapses = 0usize;
@@ -309,10 +345,10 @@ fn simplify_region(
             if !alive[v] || frozen[v] || dirty[v] || settled[v] {
                 continue;
             }
-            ring(&vtris, &tris, v, &mut nv);
+            let len_v = ring(&fan, &fan_len, &tris, v, &mut nv);
             cands.clear();
             let mut waiting = false;
-            for &u in &nv {
+            for &u in &nv[..len_v] {
                 let u = u as usize;
                 if frozen[u] || dirty[u] {
                     waiting |= dirty[u];
@@ -324,30 +360,30 @@ fn simplify_region(
                     cands.push((c, u as u32));
                 }
             }
-            if cands.is_empty() {
-                settled[v] = fraction >= 1.0 && !waiting;
-                continue;
-            }
             cands.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
             let mut done = None;
             for &(_, u) in cands.iter().take(2) {
                 let u = u as usize;
-                ring(&vtris, &tris, u, &mut nu);
-                let common = nv.iter().filter(|x| nu.contains(x)).count();
+                if fan_len[u] as usize + len_v > FAN + 4 {
+                    continue;
+                }
+                let len_u = ring(&fan, &fan_len, &tris, u, &mut nu);
+                let common = nv[..len_v].iter().filter(|x| nu[..len_u].contains(x)).count();
                 if common != 2 {
                     continue;
                 }
+                let fan_v = &fan[v * FAN..v * FAN + len_v];
                 let p_to = pos[u];
-                let mut fan = Vec3::ZERO;
+                let mut around = Vec3::ZERO;
                 let mut worst_old = 1.0f32;
-                for &t in &vtris[v] {
+                for &t in fan_v {
                     let [a, b, c] = tris[t as usize].map(|i| pos[i as usize]);
-                    fan += (b - a).cross(c - a);
+                    around += (b - a).cross(c - a);
                     worst_old = worst_old.min(quality(a, b, c));
                 }
-                let fan = fan.normalize_or_zero();
+                let around = around.normalize_or_zero();
                 let min_quality = worst_old.min(0.15);
-                let ok = vtris[v].iter().all(|&t| {
+                let ok = fan_v.iter().all(|&t| {
                     let tri = tris[t as usize];
                     if tri.contains(&(u as u32)) {
                         return true;
@@ -357,7 +393,7 @@ fn simplify_region(
                     let n_old = (old[1] - old[0]).cross(old[2] - old[0]);
                     let n_new = (new[1] - new[0]).cross(new[2] - new[0]);
                     n_new.dot(n_old) > 0.0
-                        && n_new.normalize_or_zero().dot(fan) >= std::f32::consts::FRAC_1_SQRT_2
+                        && n_new.normalize_or_zero().dot(around) >= std::f32::consts::FRAC_1_SQRT_2
                         && quality(new[0], new[1], new[2]) >= min_quality
                         && (0..3).all(|k| new[k].distance_squared(new[(k + 1) % 3]) <= max_edge2)
                 });
@@ -370,25 +406,39 @@ fn simplify_region(
                 settled[v] = fraction >= 1.0 && !waiting;
                 continue;
             };
-            let from_tris = std::mem::take(&mut vtris[v]);
-            for t in from_tris {
-                let tri = &mut tris[t as usize];
-                if tri.contains(&(u as u32)) {
-                    tri_alive[t as usize] = false;
-                    for &x in tri.iter() {
-                        if x as usize != v {
-                            vtris[x as usize].retain(|&y| y != t);
+            // Collapse v into u: drop the two triangles on the edge first (so u's fan never
+            // overflows), then hand v's other triangles to u.
+            for k in 0..len_v {
+                let t = fan[v * FAN + k] as usize;
+                if tris[t].contains(&(u as u32)) {
+                    tri_alive[t] = false;
+                    for x in tris[t] {
+                        let x = x as usize;
+                        if x != v {
+                            let len = fan_len[x] as usize;
+                            let list = &mut fan[x * FAN..x * FAN + len];
+                            if let Some(i) = list.iter().position(|&y| y as usize == t) {
+                                list[i] = list[len - 1];
+                                fan_len[x] -= 1;
+                            }
                         }
                     }
-                } else {
-                    for x in tri.iter_mut() {
+                }
+            }
+            for k in 0..len_v {
+                let t = fan[v * FAN + k] as usize;
+                if tri_alive[t] {
+                    for x in tris[t].iter_mut() {
                         if *x as usize == v {
                             *x = u as u32;
                         }
                     }
-                    vtris[u].push(t);
+                    let len = fan_len[u] as usize;
+                    fan[u * FAN + len] = t as u32;
+                    fan_len[u] += 1;
                 }
             }
+            fan_len[v] = 0;
             let qv = q[v];
             add(&mut q[u], &qv);
             w[u] += w[v];
@@ -398,13 +448,13 @@ fn simplify_region(
             touched[u] = true;
             dirty[u] = true;
             settled[u] = false;
-            for &x in &nv {
+            for &x in &nv[..len_v] {
                 dirty[x as usize] = true;
                 settled[x as usize] = false;
             }
             collapses += 1;
         }
-        if collapses == 0 && pass >= 3 {
+        if collapses == 0 && pass >= 2 {
             break;
         }
     }
