@@ -123,7 +123,10 @@ pub(crate) fn simplify(
             local_of: &local_of,
             settings,
         };
-        let outs: Vec<RegionOut> = regions.par_iter().map(|g| simplify_region(&ctx, g)).collect();
+        let outs: Vec<RegionOut> = regions
+            .par_iter()
+            .map(|g| simplify_region(&ctx, g))
+            .collect();
         let mut next = Vec::with_capacity(tris.len());
         for out in outs {
             next.extend(out.tris);
@@ -172,8 +175,8 @@ fn region_groups(
     shift: f32,
 ) -> (Vec<Region>, Vec<bool>) {
     let key = |t: &[u32; 3]| -> u64 {
-        let c = (positions[t[0] as usize] + positions[t[1] as usize] + positions[t[2] as usize])
-            / 3.0;
+        let c =
+            (positions[t[0] as usize] + positions[t[1] as usize] + positions[t[2] as usize]) / 3.0;
         let r = (c / region_mm + Vec3::splat(shift)).floor();
         let f = |v: f32| ((v as i64) + (1 << 20)) as u64 & 0x1f_ffff;
         (f(r.x) << 42) | (f(r.y) << 21) | f(r.z)
@@ -355,7 +358,11 @@ fn simplify_region(ctx: &Context<'_>, region: &Region) -> RegionOut {
                     continue;
                 }
                 let ws = w[v] + w[u];
-                let c = if ws > 0.0 { (eval(&q[v], pos_d[u]) + own[u]) / ws } else { 0.0 };
+                let c = if ws > 0.0 {
+                    (eval(&q[v], pos_d[u]) + own[u]) / ws
+                } else {
+                    0.0
+                };
                 if c <= fraction * tol2[v].min(tol2[u]) {
                     cands.push((c, u as u32));
                 }
@@ -368,7 +375,10 @@ fn simplify_region(ctx: &Context<'_>, region: &Region) -> RegionOut {
                     continue;
                 }
                 let len_u = ring(&fan, &fan_len, &tris, u, &mut nu);
-                let common = nv[..len_v].iter().filter(|x| nu[..len_u].contains(x)).count();
+                let common = nv[..len_v]
+                    .iter()
+                    .filter(|x| nu[..len_u].contains(x))
+                    .count();
                 if common != 2 {
                     continue;
                 }
@@ -389,7 +399,13 @@ fn simplify_region(ctx: &Context<'_>, region: &Region) -> RegionOut {
                         return true;
                     }
                     let old = tri.map(|i| pos[i as usize]);
-                    let new = tri.map(|i| if i as usize == v { p_to } else { pos[i as usize] });
+                    let new = tri.map(|i| {
+                        if i as usize == v {
+                            p_to
+                        } else {
+                            pos[i as usize]
+                        }
+                    });
                     let n_old = (old[1] - old[0]).cross(old[2] - old[0]);
                     let n_new = (new[1] - new[0]).cross(new[2] - new[0]);
                     n_new.dot(n_old) > 0.0
