@@ -119,10 +119,11 @@ impl AirwaySpec {
         let base_table = params_table(&base)?;
         for (key, value) in &self.overrides {
             if !base_table.contains_key(key) {
-                let allowed: Vec<&str> = OWN_KEYS
+                let allowed: Vec<String> = OWN_KEYS
                     .iter()
                     .copied()
                     .chain(base_table.keys().map(String::as_str))
+                    .map(|k| format!("`{k}`"))
                     .collect();
                 return Err(Problem::UnknownKey {
                     field: format!("airway.{key}"),
@@ -205,7 +206,7 @@ mod tests {
             .resolve()
             .expect_err("unknown");
         assert!(matches!(&err, Problem::UnknownKey { field, allowed }
-            if field == "airway.sclae" && allowed.contains("scale") && allowed.contains("preset")));
+            if field == "airway.sclae" && allowed.contains("`scale`") && allowed.contains("`preset`")));
         let err = spec(None, &[("scale", toml::Value::String("big".into()))])
             .resolve()
             .expect_err("type");

@@ -95,7 +95,57 @@ pub fn get(name: &str) -> Result<Scenario, ScenarioError> {
 
 #[cfg(test)]
 mod tests {
+    use bronchosim::anatomy::{AirwayTree, grow};
+    use bronchosim::flight::FlightKind;
+
     use super::*;
+    use crate::airway::AirwaySource;
+
+    /// Whether `name` is `ancestor` or lies below it in `tree`.
+    fn descends(tree: &AirwayTree, name: &str, ancestor: &str) -> bool {
+        let id = |n: &str| {
+            tree.branch_by_name(n)
+                .map(|b| b.id)
+                .unwrap_or_else(|| panic!("the grown tree has no {n}"))
+        };
+        tree.path_from_root(id(name)).contains(&id(ancestor))
+    }
+
+    #[test]
+    fn bundled_routes_follow_a_grown_tree() {
+        for entry in list() {
+            let s = entry.load().unwrap_or_else(|e| panic!("{e}"));
+            let Ok(AirwaySource::Grow(params)) = s.airway_source() else {
+                continue;
+            };
+            if s.flight.kind != FlightKind::Route {
+                continue;
+            }
+            let tree = grow(&params, s.scenario.seed).unwrap_or_else(|e| panic!("{e}"));
+            let route = &s.flight.route;
+            for pair in route.windows(2) {
+                assert!(
+                    descends(&tree, &pair[1], &pair[0]) && pair[0] != pair[1],
+                    "{}: {} is not below {}",
+                    entry.name,
+                    pair[1],
+                    pair[0]
+                );
+            }
+            for w in &s.flight.withdrawals {
+                assert!(route.contains(&w.to), "{}: {} not passed", entry.name, w.to);
+                let mut from = w.to.as_str();
+                for next in &w.then {
+                    assert!(
+                        descends(&tree, next, from) && next != from,
+                        "{}: {next} is not below {from}",
+                        entry.name
+                    );
+                    from = next;
+                }
+            }
+        }
+    }
 
     #[test]
     fn every_bundled_file_parses_validates_and_round_trips() {

@@ -115,7 +115,8 @@ impl Default for Breathing {
 pub struct FlightSpec {
     /// `route` or `survey`.
     pub kind: FlightKind,
-    /// Boyden branch names to follow, proximal to distal (kind `route` only).
+    /// Boyden branch names to follow, proximal to distal (kind `route` only): each lies below
+    /// the one before it in the tree; unnamed branches between two names are followed.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub route: Vec<String>,
     /// Lobes a survey visits, in order (kind `survey` only; default all five, right lung first).
