@@ -1,2 +1,4 @@
 //! bronchosim's cross-crate integration tests: one binary, one module per topic, to keep
 //! link time low.
+
+mod airway_world;
