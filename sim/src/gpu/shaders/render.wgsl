@@ -432,9 +432,9 @@ fn cartilage_ring(along_mm: f32, normal_world: vec3<f32>, strength: f32) -> f32 
     }
     let x = along_mm / params.ring_pitch_mm;
     let phase = x - floor(x);
+    // Ring k is centred at (k + 1/2) pitches, as the CPU's `shading::cartilage_ring`.
     let half_width = 0.5 * params.ring_width;
-    let d0 = abs(phase - half_width);
-    let d = min(d0, 1.0 - d0);
+    let d = abs(phase - 0.5);
     let soft = 0.12;
     let band = 1.0 - smoothstep_cpu(half_width - soft, half_width + soft, d);
     let membranous = smoothstep_cpu(0.35, 0.75, normal_world.y);
