@@ -57,47 +57,37 @@ fn check(channel: &'static str, len: usize, frame: &Frame) -> Result<(), ImageEr
     }
 }
 
+fn save_png(
+    bytes: &[u8],
+    frame: &Frame,
+    color: image::ExtendedColorType,
+    path: &Path,
+) -> Result<(), ImageError> {
+    image::save_buffer(path, bytes, frame.width, frame.height, color).map_err(|source| {
+        ImageError::Png {
+            source,
+            path: path.display().to_string(),
+        }
+    })
+}
+
 /// Writes the sRGB colour channel as an 8-bit RGB PNG.
 pub fn write_rgb_png(frame: &Frame, path: &Path) -> Result<(), ImageError> {
     check("rgb", frame.rgb.len(), frame)?;
     let bytes: Vec<u8> = frame.rgb.iter().flatten().copied().collect();
-    image::save_buffer(
-        path,
-        &bytes,
-        frame.width,
-        frame.height,
-        image::ExtendedColorType::Rgb8,
-    )
-    .map_err(|source| ImageError::Png {
-        source,
-        path: path.display().to_string(),
-    })
+    save_png(&bytes, frame, image::ExtendedColorType::Rgb8, path)
 }
 
 /// Writes branch ids as a 16-bit grayscale PNG; `Frame::NO_BRANCH` (65535) marks no hit.
 pub fn write_ids_png(frame: &Frame, path: &Path) -> Result<(), ImageError> {
     check("branch_ids", frame.branch_ids.len(), frame)?;
+    // `save_buffer` takes 16-bit samples as native-endian bytes (the PNG itself is big-endian).
     let bytes: Vec<u8> = frame
         .branch_ids
         .iter()
-        .flat_map(|id| id.to_be_bytes())
+        .flat_map(|id| id.to_ne_bytes())
         .collect();
-    // `save_buffer` takes 16-bit samples as native-endian bytes.
-    let native: Vec<u8> = bytes
-        .chunks_exact(2)
-        .flat_map(|b| u16::from_be_bytes([b[0], b[1]]).to_ne_bytes())
-        .collect();
-    image::save_buffer(
-        path,
-        &native,
-        frame.width,
-        frame.height,
-        image::ExtendedColorType::L16,
-    )
-    .map_err(|source| ImageError::Png {
-        source,
-        path: path.display().to_string(),
-    })
+    save_png(&bytes, frame, image::ExtendedColorType::L16, path)
 }
 
 fn write_exr(
