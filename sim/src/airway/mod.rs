@@ -329,13 +329,18 @@ impl Airway {
             }
             written.push(tmp);
         }
-        for ((name, _), tmp) in files.iter().zip(&written) {
+        for (k, ((name, _), tmp)) in files.iter().zip(&written).enumerate() {
             let path = dir.join(name);
-            std::fs::rename(tmp, &path).map_err(|source| AirwayError::Io {
-                action: "rename into place",
-                path,
-                source,
-            })?;
+            if let Err(source) = std::fs::rename(tmp, &path) {
+                for rest in &written[k..] {
+                    let _ = std::fs::remove_file(rest);
+                }
+                return Err(AirwayError::Io {
+                    action: "rename into place",
+                    path,
+                    source,
+                });
+            }
         }
         Ok(())
     }

@@ -344,27 +344,35 @@ impl CenterlineIndex {
             }
             let node = &self.nodes[node_index as usize];
             let d4 = node.distances_sq(p);
-            let limit = limit_sq(node);
-            // Order the live lanes nearest first (insertion sort of at most four).
-            let mut lanes = [(0.0_f32, 0_usize); 4];
-            let mut live = 0;
-            for lane in 0..4 {
-                let d = d4[lane];
-                if d <= best.distance_sq && d <= limit[lane] {
-                    let mut k = live;
-                    while k > 0 && lanes[k - 1].0 > d {
-                        lanes[k] = lanes[k - 1];
-                        k -= 1;
-                    }
-                    lanes[k] = (d, lane);
-                    live += 1;
-                }
+            // Live lanes: used (finite distance), not beyond the best so far, within the limit.
+            let live = (d4.cmplt(Vec4::INFINITY)
+                & d4.cmple(Vec4::splat(best.distance_sq))
+                & d4.cmple(limit_sq(node)))
+            .bitmask();
+            if live == 0 {
+                continue;
+            }
+            // Order them nearest first without data-dependent branches: keys are (distance
+            // bits, lane), which sort like the distances because distances are non-negative;
+            // dead lanes get the largest key. A five-exchange sorting network orders four keys.
+            let d = d4.to_array();
+            let mut keys = [u64::MAX; 4];
+            for (lane, key) in keys.iter_mut().enumerate() {
+                let k = (u64::from(d[lane].to_bits()) << 32) | lane as u64;
+                *key = if live & (1 << lane) != 0 { k } else { u64::MAX };
+            }
+            for (a, b) in [(0, 1), (2, 3), (0, 2), (1, 3), (1, 2)] {
+                let (lo, hi) = (keys[a].min(keys[b]), keys[a].max(keys[b]));
+                keys[a] = lo;
+                keys[b] = hi;
             }
             // Leaves now, nearest first, to tighten `best`; inner children go on the stack
             // farthest first, so the nearest is popped next.
             let mut inner = [(0_u32, 0.0_f32); 4];
             let mut inner_count = 0;
-            for &(d, lane) in &lanes[..live] {
+            for &key in &keys[..live.count_ones() as usize] {
+                let lane = (key & 3) as usize;
+                let d = f32::from_bits((key >> 32) as u32);
                 if d > best.distance_sq {
                     break;
                 }

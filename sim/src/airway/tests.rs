@@ -297,6 +297,24 @@ fn the_same_airway_gives_byte_identical_files() {
 }
 
 #[test]
+fn save_into_a_file_path_fails_naming_it() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let file = dir.path().join("not-a-folder");
+    std::fs::write(&file, b"x").expect("write");
+    let err = small_airway()
+        .save(&file)
+        .expect_err("a file is not a folder");
+    assert!(
+        matches!(&err, AirwayError::Io { action: "create the folder for", path, .. } if *path == file),
+        "{err}"
+    );
+    assert!(
+        err.to_string().ends_with(&file.display().to_string()),
+        "{err}"
+    );
+}
+
+#[test]
 fn load_reports_missing_and_corrupt_files_naming_them() {
     let dir = tempfile::tempdir().expect("temp dir");
     let err = Airway::load(dir.path()).expect_err("empty folder");
