@@ -230,7 +230,8 @@ impl Airway {
     /// The exact nearest point to `p_mm` over every centerline segment of every branch. Ties
     /// (a point equidistant from two segments, e.g. nearest to a shared joint) go to the segment
     /// that comes first in branch-id, then point order. `None` only when `p_mm` is not finite.
-    /// Allocation-free; about 100–300 ns on a grown adult tree (see `benches/airway.rs`).
+    /// Allocation-free; about 0.4 µs of CPU time per call on a grown adult tree on the shared
+    /// 2-core development machine (`cargo bench -p bronchosim --bench airway`).
     pub fn nearest_centerline(&self, p_mm: Vec3) -> Option<CenterlineHit> {
         self.centerlines.nearest(p_mm)
     }
