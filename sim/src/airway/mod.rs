@@ -230,7 +230,8 @@ impl Airway {
     /// The exact nearest point to `p_mm` over every centerline segment of every branch. Ties
     /// (a point equidistant from two segments, e.g. nearest to a shared joint) go to the segment
     /// that comes first in branch-id, then point order. `None` only when `p_mm` is not finite.
-    /// Allocation-free; about 100–300 ns on a grown adult tree (see `benches/airway.rs`).
+    /// Allocation-free; about 0.4 µs of CPU time per call on a grown adult tree on the shared
+    /// 2-core development machine (`cargo bench -p bronchosim --bench airway`).
     pub fn nearest_centerline(&self, p_mm: Vec3) -> Option<CenterlineHit> {
         self.centerlines.nearest(p_mm)
     }
@@ -329,13 +330,18 @@ impl Airway {
             }
             written.push(tmp);
         }
-        for ((name, _), tmp) in files.iter().zip(&written) {
+        for (k, ((name, _), tmp)) in files.iter().zip(&written).enumerate() {
             let path = dir.join(name);
-            std::fs::rename(tmp, &path).map_err(|source| AirwayError::Io {
-                action: "rename into place",
-                path,
-                source,
-            })?;
+            if let Err(source) = std::fs::rename(tmp, &path) {
+                for rest in &written[k..] {
+                    let _ = std::fs::remove_file(rest);
+                }
+                return Err(AirwayError::Io {
+                    action: "rename into place",
+                    path,
+                    source,
+                });
+            }
         }
         Ok(())
     }
