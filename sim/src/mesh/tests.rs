@@ -576,3 +576,61 @@ fn single_point_branch_is_a_sphere() {
         assert!(d.abs() < 0.1 * 0.375, "{d}");
     }
 }
+
+/// Ten grown adult trees mesh to closed, outward-wound 2-manifolds with one component.
+/// Debug builds are slow at the default 0.375 mm voxel, so the ten seeds use 0.75 mm; the
+/// default resolution is checked on one seed below.
+#[test]
+fn grown_adult_trees_are_closed_outward_manifolds() {
+    let params = MeshParams {
+        voxel_mm: 0.75,
+        ..MeshParams::default()
+    };
+    for seed in 0..10 {
+        let tree = crate::anatomy::grow(&TreeParams::adult(), seed).expect("grows");
+        let (mesh, stats) = build_with_stats(&tree, &params).expect("meshes");
+        let r = assert_valid(&mesh, &format!("seed {seed}"));
+        assert_eq!(r.components, 1, "seed {seed}: {r:?}");
+        assert_eq!(stats.requested_bricks, 0, "seed {seed}: {stats:?}");
+    }
+}
+
+/// The default resolution on a grown adult tree: valid, genus 0 (the grower keeps a wall
+/// between lumens), free of self-intersections, every branch represented, and every centerline
+/// point 0.6 × its radius inside the wall (checked with the field along 26 directions).
+#[test]
+fn grown_adult_tree_at_default_resolution() {
+    let params = MeshParams::default();
+    let tree = crate::anatomy::grow(&TreeParams::adult(), 7).expect("grows");
+    let (mesh, stats) = build_with_stats(&tree, &params).expect("meshes");
+    let r = assert_valid(&mesh, "adult seed 7");
+    assert_eq!(r.genus(), Some(0), "{r:?}");
+    assert_eq!(stats.requested_bricks, 0, "{stats:?}");
+    let hits = self_intersections(&mesh, 10);
+    assert!(hits.is_empty(), "self-intersections: {hits:?}");
+    // Simplification keeps the count near a few triangles per square millimetre of wall.
+    assert!(mesh.triangle_count() * 4 < stats.extracted_triangles, "{stats:?}");
+    let field = LumenField::new(&tree, &params).expect("field");
+    let mut dirs = Vec::new();
+    for x in -1..=1 {
+        for y in -1..=1 {
+            for z in -1..=1 {
+                if (x, y, z) != (0, 0, 0) {
+                    dirs.push(Vec3::new(x as f32, y as f32, z as f32).normalize());
+                }
+            }
+        }
+    }
+    for b in &tree.branches {
+        assert!(mesh.branch_ids.contains(&b.id), "branch {} has no vertices", b.id);
+        for (&c, &r) in b.points_mm.iter().zip(&b.radii_mm) {
+            for d in &dirs {
+                for k in 0..=8 {
+                    let q = c + *d * (0.6 * r * k as f32 / 8.0);
+                    let v = field.value_mm(q);
+                    assert!(v < 0.0, "branch {} point {c}: field {v} at {q}", b.id);
+                }
+            }
+        }
+    }
+}
