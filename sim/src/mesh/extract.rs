@@ -696,8 +696,7 @@ mod tests {
     fn case_triangles_face_from_inside_to_outside() {
         // A unit positive tet; value -1 at inside vertices, +1 outside (midpoint vertices).
         let v = [Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::Z];
-        for mask in 1..15usize {
-            let case = &CASES[mask];
+        for (mask, case) in CASES.iter().enumerate().take(15).skip(1) {
             let inside: Vec<usize> = (0..4).filter(|i| mask & (1 << i) != 0).collect();
             let outside: Vec<usize> = (0..4).filter(|i| mask & (1 << i) == 0).collect();
             let centre_in = inside.iter().map(|&i| v[i]).sum::<Vec3>() / inside.len() as f32;

@@ -153,8 +153,7 @@ fn with_attributes(field: &LumenField, positions: Vec<Vec3>, triangles: Vec<[u32
         .par_iter()
         .zip(face_normals.par_iter())
         .map(|(&p, &fallback)| {
-            let s = field.sample(p);
-            let mut n = field.normal(p);
+            let (mut n, s) = field.attributes(p);
             if n == Vec3::ZERO {
                 n = fallback.normalize_or_zero();
             }

@@ -141,7 +141,8 @@ mod tests {
 
     #[test]
     fn bad_values_name_the_field() {
-        let cases: [(&str, fn(&mut MeshParams)); 11] = [
+        type Spoil = fn(&mut MeshParams);
+        let cases: [(&str, Spoil); 11] = [
             ("voxel_mm", |p| p.voxel_mm = 0.0),
             ("voxel_mm", |p| p.voxel_mm = f32::NAN),
             ("blend_fraction", |p| p.blend_fraction = -0.1),

@@ -425,6 +425,17 @@ impl LumenField {
         g.normalize_or_zero()
     }
 
+    /// Outward normal and [`FieldSample`] at `p`, with one cell lookup for all five
+    /// evaluations (the stencil's points lie within the cell's margin).
+    pub(crate) fn attributes(&self, p: Vec3) -> (Vec3, FieldSample) {
+        let Some(plan) = self.plan_at(p) else {
+            return (Vec3::ZERO, self.describe(p, Self::FAR_MM, u32::MAX));
+        };
+        let (value_mm, seg) = self.eval_plan(plan, p, f32::INFINITY);
+        let normal = self.normal_with(p, |q| self.eval_plan(plan, q, f32::INFINITY).0);
+        (normal, self.describe(p, value_mm, seg))
+    }
+
     /// Value, dominating branch and surface coordinates at `p`.
     pub fn sample(&self, p: Vec3) -> FieldSample {
         let Some(plan) = self.plan_at(p) else {

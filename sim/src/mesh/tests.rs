@@ -533,7 +533,8 @@ fn bad_input_gives_errors_not_panics() {
         Err(MeshError::EmptyTree)
     ));
 
-    let spoilers: [(&str, fn(&mut Branch)); 5] = [
+    type Spoil = fn(&mut Branch);
+    let spoilers: [(&str, Spoil); 5] = [
         ("radii", |b| {
             b.radii_mm.pop();
         }),
@@ -609,7 +610,10 @@ fn grown_adult_tree_at_default_resolution() {
     let hits = self_intersections(&mesh, 10);
     assert!(hits.is_empty(), "self-intersections: {hits:?}");
     // Simplification keeps the count near a few triangles per square millimetre of wall.
-    assert!(mesh.triangle_count() * 4 < stats.extracted_triangles, "{stats:?}");
+    assert!(
+        mesh.triangle_count() * 4 < stats.extracted_triangles,
+        "{stats:?}"
+    );
     let field = LumenField::new(&tree, &params).expect("field");
     let mut dirs = Vec::new();
     for x in -1..=1 {
@@ -622,7 +626,11 @@ fn grown_adult_tree_at_default_resolution() {
         }
     }
     for b in &tree.branches {
-        assert!(mesh.branch_ids.contains(&b.id), "branch {} has no vertices", b.id);
+        assert!(
+            mesh.branch_ids.contains(&b.id),
+            "branch {} has no vertices",
+            b.id
+        );
         for (&c, &r) in b.points_mm.iter().zip(&b.radii_mm) {
             for d in &dirs {
                 for k in 0..=8 {
