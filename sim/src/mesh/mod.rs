@@ -17,16 +17,23 @@
 //! 15-case marching cubes (ambiguous faces) and surface nets (non-manifold vertices) do not. The
 //! issue prefers a well-kept crate, and we checked crates.io: `fast-surface-nets` is non-manifold
 //! on ambiguous faces and needs chunk-seam handling, `isosurface` and `mcubes` are alpha or
-//! unmaintained; so the extractor is written here, in about 500 lines with its own tests.
+//! unmaintained; so the extractor is written here, with its own tests.
+//!
+//! A uniform grid fine enough for a 2 mm bronchiole puts millions of triangles on an adult tree
+//! (≈ 2.8 M for the adult preset at 0.375 mm), most of them slivers or on nearly flat wall. A
+//! quadric-error simplification (`simplify.rs`: half-edge collapses under the link condition,
+//! with a tolerance of a fraction of the local radius, capped in millimetres) then removes about
+//! six triangles in seven without changing the topology; vertices that survive keep their exact
+//! extracted positions.
 //!
 //! Per vertex the mesh carries the field's outward normal (normalised gradient), the branch
 //! whose segment dominates the smooth union there, and surface coordinates
 //! `[along_mm, around_rad]` on that branch (see [`FieldSample`]). [`topology::check`] verifies
 //! the manifold properties; [`topology::self_intersections`] looks for crossing triangles.
 //!
-//! Determinism: the field is a pure function of position, bricks are processed in parallel but
-//! merged in key order, and no hash map is iterated, so the same tree and parameters give the
-//! same mesh, bit for bit, at any thread count.
+//! Determinism: the field is a pure function of position, bricks and simplification regions are
+//! processed in parallel but merged in key order, and no hash map is iterated, so the same tree
+//! and parameters give the same mesh, bit for bit, at any thread count.
 
 mod extract;
 mod params;
