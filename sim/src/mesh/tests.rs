@@ -593,6 +593,15 @@ fn grown_adult_trees_are_closed_outward_manifolds() {
         let r = assert_valid(&mesh, &format!("seed {seed}"));
         assert_eq!(r.components, 1, "seed {seed}: {r:?}");
         assert_eq!(stats.requested_bricks, 0, "seed {seed}: {stats:?}");
+        if seed == 0 {
+            // Hundreds of bricks and simplification regions: the thread count must not matter.
+            let single = rayon::ThreadPoolBuilder::new()
+                .num_threads(1)
+                .build()
+                .expect("pool")
+                .install(|| build(&tree, &params).expect("meshes"));
+            assert!(single == mesh, "seed 0: one thread and the default pool differ");
+        }
     }
 }
 
