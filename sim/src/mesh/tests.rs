@@ -600,7 +600,10 @@ fn grown_adult_trees_are_closed_outward_manifolds() {
                 .build()
                 .expect("pool")
                 .install(|| build(&tree, &params).expect("meshes"));
-            assert!(single == mesh, "seed 0: one thread and the default pool differ");
+            assert!(
+                single == mesh,
+                "seed 0: one thread and the default pool differ"
+            );
         }
     }
 }
