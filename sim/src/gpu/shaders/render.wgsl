@@ -249,44 +249,41 @@ fn intersect_range(origin: vec3<f32>, dir: vec3<f32>, t_min: f32, t_max: f32) ->
     if !enter(ray, nodes[0], t_min, best.t).hit {
         return best;
     }
-    var stack_node: array<u32, STACK_SIZE>;
-    var stack_t: array<f32, STACK_SIZE>;
+    // Entries: node index and the bits of the ray's entry parameter, to cull on pop. One array
+    // of pairs and a node index (not a node copy) keep private-memory traffic low.
+    var stack: array<vec2<u32>, STACK_SIZE>;
     var sp = 0u;
-    var node = nodes[0];
+    var current = 0u;
     loop {
         var descended = false;
-        if node.count > 0u {
-            let first = node.left_or_first;
-            for (var k = 0u; k < node.count; k++) {
-                let h = intersect_triangle(ray, triangles[first + k], t_min, best.t);
+        let count = nodes[current].count;
+        let lf = nodes[current].left_or_first;
+        if count > 0u {
+            for (var k = 0u; k < count; k++) {
+                let h = intersect_triangle(ray, triangles[lf + k], t_min, best.t);
                 if h.hit {
-                    best = Hit(first + k, h.t, h.u, h.v);
+                    best = Hit(lf + k, h.t, h.u, h.v);
                 }
             }
         } else {
-            let l = node.left_or_first;
-            let left = nodes[l];
-            let right = nodes[l + 1u];
-            let el = enter(ray, left, t_min, best.t);
-            let er = enter(ray, right, t_min, best.t);
+            let el = enter(ray, nodes[lf], t_min, best.t);
+            let er = enter(ray, nodes[lf + 1u], t_min, best.t);
             if el.hit && er.hit {
                 // Nearer child first; the other waits with its entry distance.
                 if el.t <= er.t {
-                    stack_node[sp] = l + 1u;
-                    stack_t[sp] = er.t;
-                    node = left;
+                    stack[sp] = vec2<u32>(lf + 1u, bitcast<u32>(er.t));
+                    current = lf;
                 } else {
-                    stack_node[sp] = l;
-                    stack_t[sp] = el.t;
-                    node = right;
+                    stack[sp] = vec2<u32>(lf, bitcast<u32>(el.t));
+                    current = lf + 1u;
                 }
                 sp += 1u;
                 descended = true;
             } else if el.hit {
-                node = left;
+                current = lf;
                 descended = true;
             } else if er.hit {
-                node = right;
+                current = lf + 1u;
                 descended = true;
             }
         }
@@ -300,8 +297,9 @@ fn intersect_range(origin: vec3<f32>, dir: vec3<f32>, t_min: f32, t_max: f32) ->
                 break;
             }
             sp -= 1u;
-            if stack_t[sp] <= best.t {
-                node = nodes[stack_node[sp]];
+            let entry = stack[sp];
+            if bitcast<f32>(entry.y) <= best.t {
+                current = entry.x;
                 found = true;
                 break;
             }
