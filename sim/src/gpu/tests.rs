@@ -202,6 +202,11 @@ fn assert_parity(scene: &Scene, camera: &Camera, poses: &[Pose]) -> Vec<Frame> {
         assert!(p.depth_within >= 0.99, "pose {i}: {p:?}");
         assert!(p.ids_equal >= 0.99, "pose {i}: {p:?}");
         assert!(p.rgb_mad <= 3.0, "pose {i}: {p:?}");
+        // Tighter than the contract on purpose: the WGSL port computes the CPU's f32 shading
+        // in the same order, so only rounding-boundary bytes differ (measured on lavapipe:
+        // < 1e-4 steps). A porting slip such as cos²θ for cos⁴θ in the vignetting measures
+        // 3.1 steps and would pass the contract's 3/255; 0.5 steps catches it.
+        assert!(p.rgb_mad <= 0.5, "pose {i}: {p:?}");
         assert!(p.normals_within >= 0.99, "pose {i}: {p:?}");
         cpu_frames.push(c);
     }
