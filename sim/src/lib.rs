@@ -28,9 +28,12 @@
 
 pub mod airway;
 pub mod anatomy;
+pub mod artifacts;
 pub mod camera;
+pub mod flight;
 #[cfg(feature = "gpu")]
 pub mod gpu;
+pub mod images;
 pub mod labels;
 pub mod mesh;
 pub mod pose;

@@ -491,10 +491,10 @@ pub fn encode(airway: &Airway) -> Result<Vec<u8>, AirwayError> {
 /// padded with zeros, each to a multiple of 4 bytes.
 /// GLB lengths are u32, so the whole file must stay below 4 GiB.
 fn container(mut json_bytes: Vec<u8>, mut bin: Vec<u8>) -> Result<Vec<u8>, AirwayError> {
-    while json_bytes.len() % 4 != 0 {
+    while !json_bytes.len().is_multiple_of(4) {
         json_bytes.push(b' ');
     }
-    while bin.len() % 4 != 0 {
+    while !bin.len().is_multiple_of(4) {
         bin.push(0);
     }
     let total = 12 + 8 + json_bytes.len() + 8 + bin.len();
@@ -757,15 +757,15 @@ mod tests {
         let script =
             std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tools/gltf-validate.mjs");
         let out = tempfile::tempdir().expect("temp dir");
+        let tubes = small_airway();
+        let no_mesh = Airway::new(small_tree(), crate::mesh::TriMesh::default()).expect("valid");
         for (label, airway) in [
-            ("tubes", small_airway()),
-            (
-                "no mesh",
-                Airway::new(small_tree(), crate::mesh::TriMesh::default()).expect("valid"),
-            ),
+            ("tubes", &tubes),
+            ("no mesh", &no_mesh),
+            ("grown seed 7", crate::airway::fixtures::grown_airway()),
         ] {
             let file = out.path().join("airway.glb");
-            std::fs::write(&file, encode(&airway).expect("encode")).expect("write");
+            std::fs::write(&file, encode(airway).expect("encode")).expect("write");
             let result = Command::new("node")
                 .arg(&script)
                 .arg(&file)

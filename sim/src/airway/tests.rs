@@ -14,6 +14,11 @@ fn small_airway() -> Airway {
     Airway::new(tree, mesh).expect("fixture is valid")
 }
 
+/// A way of breaking a valid tree, for the construction-check tables.
+type TreeEdit = Box<dyn Fn(&mut AirwayTree)>;
+/// A way of breaking a valid mesh.
+type MeshEdit = Box<dyn Fn(&mut TriMesh)>;
+
 /// The field named by an `Invalid` error from `Airway::new`.
 fn invalid_field(tree: AirwayTree, mesh: TriMesh) -> String {
     match Airway::new(tree, mesh) {
@@ -25,7 +30,7 @@ fn invalid_field(tree: AirwayTree, mesh: TriMesh) -> String {
 
 #[test]
 fn new_rejects_broken_trees_naming_the_field() {
-    let cases: Vec<(&str, Box<dyn Fn(&mut AirwayTree)>)> = vec![
+    let cases: Vec<(&str, TreeEdit)> = vec![
         ("tree.branches", Box::new(|t| t.branches.clear())),
         ("tree.branches[2].id", Box::new(|t| t.branches[2].id = 7)),
         // The parent's children list is checked first, so the mismatch is reported there.
@@ -86,7 +91,7 @@ fn new_rejects_broken_trees_naming_the_field() {
 
 #[test]
 fn new_rejects_broken_meshes_naming_the_field() {
-    let cases: Vec<(&str, Box<dyn Fn(&mut TriMesh)>)> = vec![
+    let cases: Vec<(&str, MeshEdit)> = vec![
         (
             "mesh.normals",
             Box::new(|m| {
@@ -369,4 +374,219 @@ fn truncated_and_garbled_folders_give_errors_not_panics() {
         std::fs::write(dir.path().join(name), good).expect("restore");
     }
     Airway::load(dir.path()).expect("restored folder loads");
+}
+
+/// One straight branch of radius `tree_radius_mm` inside a closed tube of radius 9 mm (64
+/// sides) from z = 100 down to z = 0.
+fn tube_airway(tree_radius_mm: f32) -> Airway {
+    use super::fixtures::branch;
+    let (top, bottom) = (Vec3::new(0.0, 0.0, 100.0), Vec3::ZERO);
+    let tree = AirwayTree {
+        seed: 0,
+        params: crate::anatomy::TreeParams::adult(),
+        branches: vec![branch(
+            0,
+            Some("Trachea"),
+            None,
+            vec![],
+            0,
+            1,
+            None,
+            vec![top, bottom],
+            vec![tree_radius_mm; 2],
+        )],
+    };
+    Airway::new(tree, capped_tube(top, bottom, 9.0, 64, 10, 0)).expect("valid")
+}
+
+#[test]
+fn wall_queries_on_a_closed_tube() {
+    let airway = tube_airway(9.0);
+    assert!(airway.wall_bvh().is_some());
+    // The 64-gon's inradius: the nearest wall is a flat facet at most this far out.
+    let inradius = 9.0 * (std::f32::consts::PI / 64.0).cos();
+    for (p, inside) in [
+        (Vec3::new(0.0, 0.0, 50.0), true),
+        (Vec3::new(5.0, 3.0, 20.0), true),
+        (Vec3::new(0.0, -8.5, 99.0), true),
+        (Vec3::new(9.5, 0.0, 50.0), false),
+        (Vec3::new(0.0, 0.0, 101.0), false),
+        (Vec3::new(0.0, 0.0, -0.5), false),
+        (Vec3::new(40.0, 40.0, 40.0), false),
+    ] {
+        assert_eq!(airway.inside(p), inside, "{p}");
+        let d = airway.distance_to_wall_mm(p).expect("mesh present");
+        let radial = p.truncate().length();
+        let expected = if p.z > 100.0 || p.z < 0.0 {
+            // Beyond a cap, straight above or below its centre.
+            if p.z > 100.0 { p.z - 100.0 } else { -p.z }
+        } else if inside {
+            (9.0 - radial).min(100.0 - p.z).min(p.z)
+        } else {
+            radial - 9.0
+        };
+        assert!(
+            (d - expected).abs() <= 9.0 - inradius + 1e-4,
+            "{p}: wall {d}, expected about {expected}"
+        );
+        let signed = airway.signed_distance_to_wall_mm(p).expect("mesh present");
+        assert_eq!(signed, if inside { d } else { -d });
+        let wall = airway.nearest_wall(p).expect("mesh present");
+        assert!((wall.point_mm.distance(p) - d).abs() < 1e-4);
+    }
+    assert!(!airway.inside(Vec3::NAN));
+    assert_eq!(airway.distance_to_wall_mm(Vec3::NAN), None);
+}
+
+#[test]
+fn wall_queries_answer_nothing_without_a_mesh() {
+    let airway = Airway::new(small_tree(), TriMesh::default()).expect("valid");
+    assert!(airway.wall_bvh().is_none());
+    assert!(!airway.inside(Vec3::new(0.0, 0.0, 50.0)));
+    assert_eq!(airway.distance_to_wall_mm(Vec3::ZERO), None);
+    assert_eq!(airway.signed_distance_to_wall_mm(Vec3::ZERO), None);
+    assert_eq!(airway.nearest_wall(Vec3::ZERO), None);
+}
+
+#[test]
+fn branch_at_falls_back_to_the_nearest_centerline_inside_the_mesh() {
+    // The centerline says 4 mm but the wall is at 9 mm: 7 mm off the axis is beyond
+    // 4 × (1 + tolerance) yet inside the mesh, so it belongs to the (only) branch; 12 mm off the
+    // axis is outside everything.
+    let airway = tube_airway(4.0);
+    assert_eq!(airway.branch_at(Vec3::new(7.0, 0.0, 50.0)), Some(0));
+    assert_eq!(airway.branch_at(Vec3::new(0.0, 2.0, 50.0)), Some(0));
+    assert_eq!(airway.branch_at(Vec3::new(12.0, 0.0, 50.0)), None);
+    assert_eq!(airway.branch_at(Vec3::new(0.0, 0.0, 130.0)), None);
+}
+
+/// Tests on a grown adult tree and its mesh (see `fixtures::grown_airway`).
+mod grown {
+    use super::*;
+    use crate::airway::fixtures::{GROWN_VOXEL_MM as VOXEL_MM, grown_airway as airway};
+
+    #[test]
+    fn grown_airway_round_trips_exactly_and_byte_identically() {
+        let airway = airway();
+        let (d1, d2) = (
+            tempfile::tempdir().expect("dir"),
+            tempfile::tempdir().expect("dir"),
+        );
+        airway.save(d1.path()).expect("save");
+        airway.save(d2.path()).expect("save again");
+        for name in [json::FILE_NAME, ply::FILE_NAME, glb::FILE_NAME] {
+            let a = std::fs::read(d1.path().join(name)).expect("read");
+            let b = std::fs::read(d2.path().join(name)).expect("read");
+            assert!(a == b, "{name} differs between two saves");
+        }
+        let back = Airway::load(d1.path()).expect("load");
+        assert_eq!(back.tree(), airway.tree());
+        // Bit-equal floats compare equal with `==` (no NaNs: they are rejected on construction).
+        assert_eq!(back.mesh(), airway.mesh());
+        let (a, b) = (airway.mesh(), back.mesh());
+        assert!(
+            a.positions_mm
+                .iter()
+                .zip(&b.positions_mm)
+                .all(|(p, q)| p.to_array().map(f32::to_bits) == q.to_array().map(f32::to_bits))
+        );
+        assert!(
+            a.normals
+                .iter()
+                .zip(&b.normals)
+                .all(|(p, q)| p.to_array().map(f32::to_bits) == q.to_array().map(f32::to_bits))
+        );
+    }
+
+    #[test]
+    fn nearest_centerline_equals_brute_force_on_the_grown_tree() {
+        let airway = airway();
+        let (lo, hi) = airway.mesh().bounds_mm().expect("mesh has vertices");
+        let mut rng = stream(7, "test.airway.grown.points", 0);
+        for _ in 0..3000 {
+            let p = lo + (hi - lo) * Vec3::new(rng.random(), rng.random(), rng.random());
+            assert_eq!(
+                airway.nearest_centerline(p),
+                airway.centerlines.brute_force(p, None),
+                "{p}"
+            );
+            assert_eq!(
+                airway
+                    .centerlines
+                    .nearest_within_lumen(p, 1.0 + BRANCH_TOLERANCE),
+                airway
+                    .centerlines
+                    .brute_force(p, Some(1.0 + BRANCH_TOLERANCE)),
+                "{p}"
+            );
+        }
+    }
+
+    #[test]
+    fn branch_at_and_inside_agree_with_every_grown_branch() {
+        let airway = airway();
+        for b in &airway.tree().branches {
+            // The middle of the middle segment, and half a radius off it, away from the joints.
+            let k = (b.points_mm.len() - 2) / 2;
+            let (a, c) = (b.points_mm[k], b.points_mm[k + 1]);
+            let mid = a.lerp(c, 0.5);
+            let r = 0.5 * (b.radii_mm[k] + b.radii_mm[k + 1]);
+            let side = (c - a).normalize_or_zero().any_orthonormal_vector();
+            // On the centerline the lumen-gated search answers without the mesh.
+            assert_eq!(
+                airway.branch_at(mid),
+                Some(b.id),
+                "branch {} ({:?}) at {mid}",
+                b.id,
+                b.name
+            );
+            // Mesh-dependent checks only where the lumen spans several voxels: at 1 mm voxels a
+            // sub-millimetre radius is not resolved, which is the mesh's business, not ours.
+            let mut points = Vec::new();
+            if r >= 2.0 * VOXEL_MM {
+                points.push(mid);
+            }
+            if r >= 3.0 * VOXEL_MM {
+                points.extend([mid + side * (0.5 * r), mid - side * (0.5 * r)]);
+            }
+            for p in points {
+                assert_eq!(
+                    airway.branch_at(p),
+                    Some(b.id),
+                    "branch {} ({:?}) at {p}",
+                    b.id,
+                    b.name
+                );
+                assert!(
+                    airway.inside(p),
+                    "branch {} (r {r} mm) point {p} is outside the mesh",
+                    b.id
+                );
+                let wall = airway.signed_distance_to_wall_mm(p).expect("mesh");
+                assert!(
+                    wall > 0.0,
+                    "branch {} point {p}: signed wall distance {wall}",
+                    b.id
+                );
+            }
+        }
+        let (lo, _) = airway.mesh().bounds_mm().expect("mesh has vertices");
+        let outside = lo - Vec3::splat(10.0);
+        assert!(!airway.inside(outside));
+        assert_eq!(airway.branch_at(outside), None);
+    }
+
+    #[test]
+    fn landmarks_are_the_grown_named_branches() {
+        let airway = airway();
+        let named: Vec<BranchId> = airway.tree().named_branches().map(|b| b.id).collect();
+        let ids: Vec<BranchId> = airway.landmarks().iter().map(|l| l.branch).collect();
+        assert_eq!(ids, named);
+        for name in ["Trachea", "RMB", "LMB", "RB1", "RB10", "LB6", "LB10"] {
+            assert!(
+                airway.landmarks().iter().any(|l| l.name == name),
+                "no landmark {name}"
+            );
+        }
+    }
 }

@@ -22,23 +22,26 @@
 //! undulation capped at 10 % of the radius each).
 //!
 //! Evaluating every segment at every point would cost O(segments) per point; the field is
-//! instead bucketed in a uniform spatial hash of cubic cells of [`BRICK`] grid steps, each holding
+//! instead bucketed in a uniform spatial hash of cubic cells of [`CELL`] grid steps, each holding
 //! the segments that can influence any point inside it (with margins derived from the blend
-//! radii and modulation bounds, so the result is exact wherever it matters). The same cells are
-//! the bricks the extractor works on.
+//! radii and modulation bounds, so the result is exact wherever it matters). A grid point always
+//! uses the cell that contains it, so its value does not depend on who asks.
 
 use std::f32::consts::PI;
 
 use glam::Vec3;
 use noise::{NoiseFn, OpenSimplex};
 use rand::Rng;
+use rayon::prelude::*;
 
 use super::{MeshError, MeshParams};
 use crate::anatomy::AirwayTree;
 use crate::seed;
 
-/// Grid steps (voxels) per edge of a hash cell; a cell is also one unit of extraction work.
-pub(crate) const BRICK: i32 = 8;
+/// Grid steps (voxels) per edge of a hash cell. Small cells keep the segment lists short (a
+/// segment is listed where it can matter anywhere in the cell, so the list grows with the cell's
+/// diagonal); the extractor's bricks span several cells.
+pub(crate) const CELL: i32 = 4;
 
 /// C-ring coverage: the ring fades out between these values of the posterior cosine
 /// `u = (p - c)·posterior / r`; the mid value 0.475 ≈ cos 62° leaves the posterior ≈ 1/3 bare.
@@ -289,8 +292,9 @@ impl LumenField {
             .iter()
             .flat_map(|b| b.radii_mm.iter().copied())
             .fold(f32::INFINITY, f32::min);
-        let amplitude_mm =
-            params.mucosa_amplitude_mm.min(MAX_MODULATION_FRACTION * r_min_tree);
+        let amplitude_mm = params
+            .mucosa_amplitude_mm
+            .min(MAX_MODULATION_FRACTION * r_min_tree);
         let undulation = (amplitude_mm > 0.0).then(|| {
             let mut rng = seed::stream(tree.seed, "mesh.noise", 0);
             Undulation {
@@ -303,11 +307,18 @@ impl LumenField {
 
         let mut segments = Vec::new();
         for (bi, b) in tree.branches.iter().enumerate() {
-            push_branch_segments(&mut segments, bi as u32, b, tree.branches[bi].generation, params);
+            push_branch_segments(
+                &mut segments,
+                bi as u32,
+                b,
+                tree.branches[bi].generation,
+                params,
+            );
         }
 
         // Bounds that make the cell plans exact near the surface.
         let lipschitz_max = segments.iter().map(|s| s.lipschitz).fold(1.0, f32::max);
+        // Values within this of zero are used by the extractor (crossed edges, refinement).
         let band_mm = lipschitz_max * 3f32.sqrt() * h + 4.0 * amplitude_mm;
         for s in &mut segments {
             let mut blend = 0.0f32;
@@ -320,7 +331,12 @@ impl LumenField {
             }
             s.inward_mm += amplitude_mm;
             s.outward_mm = bulge + amplitude_mm;
-            s.reach_mm = s.outward_mm + band_mm + blend + bulge + 2.0 * amplitude_mm + 0.5 * h;
+            // A segment further than this (raw distance) from a point cannot change the field
+            // there by a smooth or hard minimum wherever the value is within `band_mm` of zero,
+            // nor flip its sign anywhere: past `band + blend` a smooth minimum is a plain
+            // minimum, and the second `blend + bulge` keeps a smooth minimum of two values above
+            // the band from dipping below zero.
+            s.reach_mm = band_mm + 2.0 * blend + bulge + 0.5 * h;
         }
 
         let mut field = Self {
@@ -344,7 +360,7 @@ impl LumenField {
 
     /// Edge of one hash cell, mm.
     pub(crate) fn cell_mm(&self) -> f32 {
-        self.voxel_mm * BRICK as f32
+        self.voxel_mm * CELL as f32
     }
 
     /// Amplitude of the mucosal undulation actually used, mm (0 when off).
@@ -366,10 +382,12 @@ impl LumenField {
     }
 
     /// The plan that owns `p` (the cell containing it), if any.
-    pub(crate) fn plan_at(&self, p: Vec3) -> Option<&Plan> {
+    fn plan_at(&self, p: Vec3) -> Option<&Plan> {
         let s = 1.0 / self.cell_mm();
         let c = [(p.x * s).floor(), (p.y * s).floor(), (p.z * s).floor()];
-        if c.iter().any(|v| !v.is_finite() || v.abs() >= (1 << 20) as f32) {
+        if c.iter()
+            .any(|v| !v.is_finite() || v.abs() >= (1 << 20) as f32)
+        {
             return None;
         }
         self.cell(cell_key([c[0] as i32, c[1] as i32, c[2] as i32]))
@@ -552,51 +570,53 @@ impl LumenField {
     fn build_cells(&self) -> Vec<Cell> {
         let cell = self.cell_mm();
         let half_diag = 0.5 * 3f32.sqrt() * cell;
-        let mut pairs: Vec<(u64, u32, bool)> = Vec::new();
-        for (si, s) in self.segments.iter().enumerate() {
-            let end = s.start + s.axis * s.len;
-            let grow = s.r_max + s.lipschitz_raw * half_diag + s.reach_mm;
-            let lo = s.start.min(end) - Vec3::splat(grow);
-            let hi = s.start.max(end) + Vec3::splat(grow);
-            let c0 = (lo / cell).floor();
-            let c1 = (hi / cell).floor();
-            let include = s.lipschitz_raw * half_diag + s.reach_mm;
-            let shell_in = -(s.inward_mm + s.lipschitz_raw * half_diag);
-            let shell_out = s.outward_mm + s.lipschitz_raw * half_diag;
-            for cx in c0.x as i32..=c1.x as i32 {
-                for cy in c0.y as i32..=c1.y as i32 {
-                    for cz in c0.z as i32..=c1.z as i32 {
-                        let centre = (Vec3::new(cx as f32, cy as f32, cz as f32) + 0.5) * cell;
-                        let d = s.raw_mm(centre);
-                        if d <= include {
-                            let shell = d >= shell_in && d <= shell_out;
-                            pairs.push((cell_key([cx, cy, cz]), si as u32, shell));
+        let mut pairs: Vec<(u64, u32, bool)> = self
+            .segments
+            .par_iter()
+            .enumerate()
+            .flat_map_iter(|(si, s)| {
+                let end = s.start + s.axis * s.len;
+                let grow = s.r_max + s.lipschitz_raw * half_diag + s.reach_mm;
+                let c0 = ((s.start.min(end) - Vec3::splat(grow)) / cell).floor();
+                let c1 = ((s.start.max(end) + Vec3::splat(grow)) / cell).floor();
+                let include = s.lipschitz_raw * half_diag + s.reach_mm;
+                let shell_in = -(s.inward_mm + s.lipschitz_raw * half_diag);
+                let shell_out = s.outward_mm + s.lipschitz_raw * half_diag;
+                let mut out = Vec::new();
+                for cx in c0.x as i32..=c1.x as i32 {
+                    for cy in c0.y as i32..=c1.y as i32 {
+                        for cz in c0.z as i32..=c1.z as i32 {
+                            let centre = (Vec3::new(cx as f32, cy as f32, cz as f32) + 0.5) * cell;
+                            let d = s.raw_mm(centre);
+                            if d <= include {
+                                let shell = d >= shell_in && d <= shell_out;
+                                out.push((cell_key([cx, cy, cz]), si as u32, shell));
+                            }
                         }
                     }
                 }
-            }
-        }
-        pairs.sort_unstable_by_key(|&(k, s, _)| (k, s));
-        let mut cells = Vec::new();
+                out
+            })
+            .collect();
+        pairs.par_sort_unstable_by_key(|&(k, s, _)| (k, s));
+        let mut ranges = Vec::new();
         let mut i = 0;
         while i < pairs.len() {
-            let key = pairs[i].0;
             let mut j = i;
-            let mut shell = false;
-            let mut segs = Vec::new();
-            while j < pairs.len() && pairs[j].0 == key {
-                shell |= pairs[j].2;
-                segs.push(pairs[j].1);
+            while j < pairs.len() && pairs[j].0 == pairs[i].0 {
                 j += 1;
             }
-            cells.push(Cell {
-                key,
-                shell,
-                plan: self.build_plan(segs),
-            });
+            ranges.push((i, j));
             i = j;
         }
-        cells
+        ranges
+            .par_iter()
+            .map(|&(i, j)| Cell {
+                key: pairs[i].0,
+                shell: pairs[i..j].iter().any(|p| p.2),
+                plan: self.build_plan(pairs[i..j].iter().map(|p| p.1).collect()),
+            })
+            .collect()
     }
 
     /// Groups a cell's segments into branch runs and junction groups.
@@ -632,7 +652,11 @@ impl LumenField {
         for j in junction_ids {
             let jn = &self.junctions[j as usize];
             let m0 = members.len() as u32;
-            members.extend(jn.members.iter().filter_map(|&b| run_of(b).map(|r| r as u32)));
+            members.extend(
+                jn.members
+                    .iter()
+                    .filter_map(|&b| run_of(b).map(|r| r as u32)),
+            );
             groups.push((jn.blend_mm, m0, members.len() as u32));
         }
         // Branches in no junction (a tree of one branch) form groups of their own.
@@ -685,10 +709,18 @@ fn check_tree(tree: &AirwayTree) -> Result<(), MeshError> {
             )));
         }
         if let Some(r) = b.radii_mm.iter().find(|r| !(r.is_finite() && **r > 0.0)) {
-            return Err(bad(format!("has radius {r}; radii must be positive and finite")));
+            return Err(bad(format!(
+                "has radius {r}; radii must be positive and finite"
+            )));
         }
-        if let Some(c) = b.children.iter().find(|&&c| c as usize >= n || c as usize == i) {
-            return Err(bad(format!("lists child {c}, which is not another branch of the tree")));
+        if let Some(c) = b
+            .children
+            .iter()
+            .find(|&&c| c as usize >= n || c as usize == i)
+        {
+            return Err(bad(format!(
+                "lists child {c}, which is not another branch of the tree"
+            )));
         }
     }
     Ok(())
@@ -752,7 +784,11 @@ fn push_branch_segments(
         let wall = has_wall.then(|| {
             let posterior = (Vec3::Y - axis * axis.y).normalize_or_zero();
             let smooth_mm = 0.5 * params.membranous_flattening * r_branch_max;
-            let ring_depth = if ring_first <= ring_last { ring_depth_mm } else { 0.0 };
+            let ring_depth = if ring_first <= ring_last {
+                ring_depth_mm
+            } else {
+                0.0
+            };
             lipschitz += ring_depth
                 * (RING_SLOPE_U * (1.0 + 0.6 * slope) / r_branch_min
                     + PI / params.cartilage_ring_width_mm);
