@@ -172,6 +172,7 @@ impl GpuRenderer {
             ray_buffer.as_entire_binding(),
             scene.nodes.as_entire_binding(),
             scene.triangles.as_entire_binding(),
+            scene.indices.as_entire_binding(),
             scene.vertices.as_entire_binding(),
             scene.texels.as_entire_binding(),
             frames.as_entire_binding(),

@@ -1,5 +1,6 @@
-//! The scene on the GPU: the BVH, the triangles' corners and vertex indices, the vertices'
-//! shading attributes and the mucosa texture, uploaded once and shared by every renderer.
+//! The scene on the GPU: the BVH's two arrays as they are, the mesh's vertex indices, the
+//! vertices' shading attributes and the mucosa texture, uploaded once and shared by every
+//! renderer.
 
 use wgpu::util::DeviceExt;
 
@@ -8,7 +9,8 @@ use crate::render::{Appearance, Scene};
 
 /// Words (u32) per uploaded BVH node: `BvhNode` is `[f32; 3], u32, [f32; 3], u32`.
 const NODE_WORDS: usize = 8;
-/// Words per uploaded triangle: three `vec3<f32>` corners, each followed by a vertex index.
+/// Words per uploaded triangle: `BvhTriangle` is three `[f32; 3]` corners, each followed by a
+/// `u32` (source triangle index, padding, padding).
 const TRIANGLE_WORDS: usize = 12;
 /// Words per uploaded vertex: normal, branch id, surface coords, cartilage, padding.
 const VERTEX_WORDS: usize = 8;
@@ -20,6 +22,7 @@ const VERTEX_WORDS: usize = 8;
 pub struct GpuScene {
     pub(super) nodes: wgpu::Buffer,
     pub(super) triangles: wgpu::Buffer,
+    pub(super) indices: wgpu::Buffer,
     pub(super) vertices: wgpu::Buffer,
     pub(super) texels: wgpu::Buffer,
     pub(super) appearance: Appearance,
@@ -60,6 +63,7 @@ impl GpuScene {
         let scope = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
         let nodes = upload("BVH nodes", &words.nodes)?;
         let triangles = upload("BVH triangles", &words.triangles)?;
+        let indices = upload("mesh indices", &words.indices)?;
         let vertices = upload("mesh vertices", &words.vertices)?;
         let texels = upload("mucosa texture", &words.texels)?;
         if let Some(error) = pollster::block_on(scope.pop()) {
@@ -71,6 +75,7 @@ impl GpuScene {
         Ok(GpuScene {
             nodes,
             triangles,
+            indices,
             vertices,
             texels,
             appearance: scene.appearance.clone(),
@@ -103,6 +108,7 @@ pub(super) fn storage_limit(limits: &wgpu::Limits) -> u64 {
 struct SceneWords {
     nodes: Vec<u32>,
     triangles: Vec<u32>,
+    indices: Vec<u32>,
     vertices: Vec<u32>,
     texels: Vec<u32>,
 }
@@ -160,23 +166,29 @@ impl SceneWords {
 
         let mut triangles = Vec::with_capacity(bvh.triangles.len() * TRIANGLE_WORDS);
         for (slot, tri) in bvh.triangles.iter().enumerate() {
-            let corners = mesh.triangles.get(tri.triangle as usize).ok_or_else(|| {
-                invalid(format!(
+            if tri.triangle as usize >= mesh.triangles.len() {
+                return Err(invalid(format!(
                     "BVH triangle {slot} refers to mesh triangle {}: the mesh has {}",
                     tri.triangle,
                     mesh.triangles.len()
-                ))
-            })?;
-            if let Some(&index) = corners.iter().find(|&&i| i as usize >= vertex_count) {
-                return Err(invalid(format!(
-                    "mesh triangle {} uses vertex {index}: allowed 0..{vertex_count}",
-                    tri.triangle
                 )));
             }
-            for (corner, index) in [tri.v0, tri.v1, tri.v2].iter().zip(corners) {
-                triangles.extend(corner.map(f32::to_bits));
-                triangles.push(*index);
+            triangles.extend(tri.v0.map(f32::to_bits));
+            triangles.push(tri.triangle);
+            triangles.extend(tri.v1.map(f32::to_bits));
+            triangles.push(tri.pad1);
+            triangles.extend(tri.v2.map(f32::to_bits));
+            triangles.push(tri.pad2);
+        }
+
+        let mut indices = Vec::with_capacity(mesh.triangles.len() * 3);
+        for (t, corners) in mesh.triangles.iter().enumerate() {
+            if let Some(&index) = corners.iter().find(|&&i| i as usize >= vertex_count) {
+                return Err(invalid(format!(
+                    "mesh triangle {t} uses vertex {index}: allowed 0..{vertex_count}"
+                )));
             }
+            indices.extend(corners);
         }
 
         let mut vertices = Vec::with_capacity(vertex_count * VERTEX_WORDS);
@@ -210,6 +222,7 @@ impl SceneWords {
         Ok(SceneWords {
             nodes,
             triangles,
+            indices,
             vertices,
             texels,
         })
@@ -250,12 +263,18 @@ mod tests {
         assert_eq!(words.nodes[3], root.left_or_first);
         assert_eq!(f32::from_bits(words.nodes[6]), root.max[2]);
         assert_eq!(words.nodes[7], root.count);
-        // Triangle slot 5: corners followed by the mesh's vertex indices.
+        // Triangle slot 5: corners, each followed by the source index or padding.
         let tri = scene.bvh.triangles[5];
-        let corners = scene.mesh.triangles[tri.triangle as usize];
         let w = &words.triangles[5 * TRIANGLE_WORDS..6 * TRIANGLE_WORDS];
         assert_eq!(f32::from_bits(w[4]), tri.v1[0]);
-        assert_eq!([w[3], w[7], w[11]], corners);
+        assert_eq!(f32::from_bits(w[10]), tri.v2[2]);
+        assert_eq!([w[3], w[7], w[11]], [tri.triangle, 0, 0]);
+        // Its source triangle's vertex indices, three per triangle.
+        let k = 3 * tri.triangle as usize;
+        assert_eq!(
+            words.indices[k..k + 3],
+            scene.mesh.triangles[tri.triangle as usize]
+        );
         // Vertex 2: its branch id in word 3, its surface coords in words 4–5.
         let v = &words.vertices[2 * VERTEX_WORDS..3 * VERTEX_WORDS];
         assert_eq!(v[3], scene.mesh.branch_ids[2]);
@@ -272,6 +291,11 @@ mod tests {
         let mut bad = scene();
         bad.bvh.triangles[0].triangle = u32::MAX;
         assert!(SceneWords::new(&bad).is_err());
+
+        let mut bad = scene();
+        bad.mesh.triangles[1][2] = 1_000_000;
+        let err = SceneWords::new(&bad).err().expect("rejected");
+        assert!(err.to_string().contains("vertex 1000000"), "{err}");
 
         let mut bad = scene();
         bad.texture.texels.clear();

@@ -413,3 +413,56 @@ fn parity_in_a_grown_airway() {
     ids.dedup();
     assert!(ids.len() >= 3, "branches in view: {ids:?}");
 }
+
+#[test]
+fn exact_ties_go_to_the_lowest_triangle_like_the_cpu() {
+    let Some(context) = context() else { return };
+    // Two coincident quads at z = 10 mm with different branch ids: every ray hits both at the
+    // same t, and both renderers must report the quad that comes first in the mesh.
+    let quads = |first_id: u32, second_id: u32| {
+        let corners = [
+            Vec3::new(-50.0, -50.0, 10.0),
+            Vec3::new(50.0, -50.0, 10.0),
+            Vec3::new(50.0, 50.0, 10.0),
+            Vec3::new(-50.0, 50.0, 10.0),
+        ];
+        let mut mesh = crate::mesh::TriMesh::default();
+        for id in [first_id, second_id] {
+            let base = mesh.positions_mm.len() as u32;
+            mesh.positions_mm.extend(corners);
+            mesh.normals.extend([Vec3::Z; 4]);
+            mesh.branch_ids.extend([id; 4]);
+            mesh.surface_coords
+                .extend([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]);
+            mesh.triangles.push([base, base + 1, base + 2]);
+            mesh.triangles.push([base, base + 2, base + 3]);
+        }
+        Scene::new(mesh, Appearance::default(), MucosaTexture::flat()).expect("valid scene")
+    };
+    let camera = bronchoscope(32, 32);
+    let cpu = CpuRenderer::new(&camera).expect("cpu renderer");
+    let pose = Pose::looking(Vec3::ZERO, Vec3::Z, Vec3::Y).expect("valid");
+    for (first, second) in [(7, 3), (3, 7)] {
+        let scene = quads(first, second);
+        let gpu_scene = GpuScene::new(context, &scene).expect("uploads");
+        let mut gpu = GpuRenderer::new(context, &gpu_scene, &camera).expect("renderer");
+        let g = gpu.render(&pose, Channels::ALL).expect("renders");
+        let c = cpu.render(&scene, &pose, Channels::ALL);
+        let hit_ids: Vec<u16> = g
+            .branch_ids
+            .iter()
+            .copied()
+            .filter(|&id| id != Frame::NO_BRANCH)
+            .collect();
+        assert!(hit_ids.len() > 500, "{} pixels hit", hit_ids.len());
+        assert!(
+            hit_ids.iter().all(|&id| u32::from(id) == first),
+            "GPU ids {hit_ids:?}"
+        );
+        assert_eq!(g.branch_ids, c.branch_ids);
+        // Depth agrees to rounding (the GPU may contract a·b + c into an fma).
+        for (a, b) in g.depth_mm.iter().zip(&c.depth_mm) {
+            assert!((a - b).abs() <= 1e-5 * b.abs(), "depth {a} vs {b}");
+        }
+    }
+}

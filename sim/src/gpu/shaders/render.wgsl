@@ -3,7 +3,8 @@
 // It mirrors the CPU reference renderer line by line so that both give the same frames:
 // - rays: the camera's RayTable (exact iterative unprojection on the CPU), uploaded once;
 // - traversal: sim/src/raycast/mod.rs (`Bvh::intersect_range`): nearer child first, pop culling
-//   by entry distance, far distance widened by 1 + 2γ₃;
+//   by entry distance, far distance widened by 1 + 2γ₃, t in (t_min, t_max] with exact ties in t
+//   going to the lowest source triangle index;
 // - triangle test: sim/src/raycast/triangle.rs (Woop, Benthin and Wald 2013, watertight), with
 //   the CPU's f64 re-evaluation of edge functions on exact zeros replaced by an fma-compensated
 //   f32 difference of products (WGSL has no f64);
@@ -57,15 +58,15 @@ struct BvhNode {
     count: u32,
 }
 
-// raycast::BvhTriangle, except that the three u32 slots hold the mesh's vertex indices of the
-// corners (v0, v1, v2) instead of the source triangle index and padding.
-struct GpuTriangle {
+// raycast::BvhTriangle, byte for byte: the corners in the source triangle's winding order and
+// the source triangle's index into `mesh_indices`.
+struct BvhTriangle {
     v0: vec3<f32>,
-    i0: u32,
+    triangle: u32,
     v1: vec3<f32>,
-    i1: u32,
+    pad1: u32,
     v2: vec3<f32>,
-    i2: u32,
+    pad2: u32,
 }
 
 // One mesh vertex's shading attributes. `cartilage` is the ring strength of the vertex's
@@ -82,10 +83,12 @@ struct GpuVertex {
 @group(0) @binding(1) var<storage, read> poses: array<GpuPose>;
 @group(0) @binding(2) var<storage, read> rays: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read> nodes: array<BvhNode>;
-@group(0) @binding(4) var<storage, read> triangles: array<GpuTriangle>;
-@group(0) @binding(5) var<storage, read> vertices: array<GpuVertex>;
-@group(0) @binding(6) var<storage, read> texels: array<vec4<f32>>;
-@group(0) @binding(7) var<storage, read_write> frames: array<u32>;
+@group(0) @binding(4) var<storage, read> triangles: array<BvhTriangle>;
+// TriMesh::triangles flattened: the vertex indices of source triangle k are 3k, 3k + 1, 3k + 2.
+@group(0) @binding(5) var<storage, read> mesh_indices: array<u32>;
+@group(0) @binding(6) var<storage, read> vertices: array<GpuVertex>;
+@group(0) @binding(7) var<storage, read> texels: array<vec4<f32>>;
+@group(0) @binding(8) var<storage, read_write> frames: array<u32>;
 
 const NO_BRANCH: u32 = 65535u;
 const NO_HIT: u32 = 0xffffffffu;
@@ -192,7 +195,9 @@ struct TriHit {
     v: f32,
 }
 
-fn intersect_triangle(ray: Ray, tri: GpuTriangle, t_min: f32, t_max: f32) -> TriHit {
+// Accepts t in (t_min, t_max]: the closed upper end lets the closest-hit search break exact
+// ties by triangle index.
+fn intersect_triangle(ray: Ray, tri: BvhTriangle, t_min: f32, t_max: f32) -> TriHit {
     let miss = TriHit(false, 0.0, 0.0, 0.0);
     let a = tri.v0 - ray.origin;
     let b = tri.v1 - ray.origin;
@@ -224,10 +229,10 @@ fn intersect_triangle(ray: Ray, tri: GpuTriangle, t_min: f32, t_max: f32) -> Tri
     let t_scaled = e_u * az + e_v * bz + e_w * cz;
     // Compare t·det against the range without dividing (sign-aware).
     if det > 0.0 {
-        if t_scaled <= t_min * det || t_scaled >= t_max * det {
+        if t_scaled <= t_min * det || t_scaled > t_max * det {
             return miss;
         }
-    } else if t_scaled >= t_min * det || t_scaled <= t_max * det {
+    } else if t_scaled >= t_min * det || t_scaled < t_max * det {
         return miss;
     }
     let inv_det = 1.0 / det;
@@ -237,14 +242,16 @@ fn intersect_triangle(ray: Ray, tri: GpuTriangle, t_min: f32, t_max: f32) -> Tri
 struct Hit {
     // Index into `triangles` (BVH order), NO_HIT when nothing was hit.
     slot: u32,
+    // The source mesh triangle.
+    triangle: u32,
     t: f32,
     u: f32,
     v: f32,
 }
 
-// The closest hit with t_min < t < t_max: Bvh::intersect_range.
+// The closest hit with t_min < t ≤ t_max: Bvh::intersect_range.
 fn intersect_range(origin: vec3<f32>, dir: vec3<f32>, t_min: f32, t_max: f32) -> Hit {
-    var best = Hit(NO_HIT, t_max, 0.0, 0.0);
+    var best = Hit(NO_HIT, NO_HIT, t_max, 0.0, 0.0);
     let ray = prepare_ray(origin, dir);
     if !enter(ray, nodes[0], t_min, best.t).hit {
         return best;
@@ -260,9 +267,11 @@ fn intersect_range(origin: vec3<f32>, dir: vec3<f32>, t_min: f32, t_max: f32) ->
         let lf = nodes[current].left_or_first;
         if count > 0u {
             for (var k = 0u; k < count; k++) {
-                let h = intersect_triangle(ray, triangles[lf + k], t_min, best.t);
-                if h.hit {
-                    best = Hit(lf + k, h.t, h.u, h.v);
+                let tri = triangles[lf + k];
+                let h = intersect_triangle(ray, tri, t_min, best.t);
+                // Exact ties in t go to the lowest source triangle (NO_HIT is the largest).
+                if h.hit && (h.t < best.t || tri.triangle < best.triangle) {
+                    best = Hit(lf + k, tri.triangle, h.t, h.u, h.v);
                 }
             }
         } else {
@@ -317,8 +326,24 @@ fn hit_weights(hit: Hit) -> vec3<f32> {
     return vec3<f32>(1.0 - hit.u - hit.v, hit.u, hit.v);
 }
 
+// The hit triangle's corners: positions (BVH copy) and mesh vertex indices.
+struct Corners {
+    v0: vec3<f32>,
+    v1: vec3<f32>,
+    v2: vec3<f32>,
+    i0: u32,
+    i1: u32,
+    i2: u32,
+}
+
+fn hit_corners(hit: Hit) -> Corners {
+    let tri = triangles[hit.slot];
+    let k = 3u * hit.triangle;
+    return Corners(tri.v0, tri.v1, tri.v2, mesh_indices[k], mesh_indices[k + 1u], mesh_indices[k + 2u]);
+}
+
 // The mesh vertex of the corner with the largest weight (first corner on ties).
-fn hit_corner(tri: GpuTriangle, w: vec3<f32>) -> u32 {
+fn hit_corner(tri: Corners, w: vec3<f32>) -> u32 {
     var k = 0u;
     var best = w.x;
     if w.y > best {
@@ -341,7 +366,7 @@ fn normalize_checked(v: vec3<f32>) -> vec4<f32> {
 
 // The interpolated outward (into the wall) unit normal, world frame; the face normal where the
 // corner normals cancel.
-fn hit_normal_world(tri: GpuTriangle, w: vec3<f32>) -> vec3<f32> {
+fn hit_normal_world(tri: Corners, w: vec3<f32>) -> vec3<f32> {
     let n = vertices[tri.i0].normal * w.x + vertices[tri.i1].normal * w.y
         + vertices[tri.i2].normal * w.z;
     let interpolated = normalize_checked(n);
@@ -363,7 +388,7 @@ fn unwrap_around(x: f32, reference: f32) -> f32 {
     return x;
 }
 
-fn hit_surface_coords(tri: GpuTriangle, w: vec3<f32>) -> vec2<f32> {
+fn hit_surface_coords(tri: Corners, w: vec3<f32>) -> vec2<f32> {
     let sa = vertices[tri.i0].surface;
     let sb = vertices[tri.i1].surface;
     let sc = vertices[tri.i2].surface;
@@ -480,7 +505,7 @@ fn encode_channel(r: f32) -> u32 {
 }
 
 fn shade(
-    tri: GpuTriangle,
+    tri: Corners,
     w: vec3<f32>,
     t_mm: f32,
     n_out: vec3<f32>,
@@ -532,7 +557,7 @@ fn render(@builtin(global_invocation_id) id: vec3<u32>) {
         );
         if hit.slot != NO_HIT {
             depth_mm = hit.t * dir_camera.z;
-            let tri = triangles[hit.slot];
+            let tri = hit_corners(hit);
             let w = hit_weights(hit);
             if (params.channels & CHANNEL_IDS) != 0u {
                 branch = vertices[hit_corner(tri, w)].branch_id;
