@@ -2,43 +2,54 @@
 //! exists (Mesa lavapipe on the dev machine; a real GPU where there is one).
 //!
 //! - `gpu_all_256`: one pose per submit, every channel, read back into a `Frame`;
+//! - `gpu_depth_256`: one pose per submit, depth only;
 //! - `gpu_all_256_batch8`: eight poses per submit (criterion reports frames/s via throughput);
 //! - `gpu_depth_256_batch8`: depth only, eight poses per submit.
 //!
-//! The scene and poses are those of `benches/render.rs` (an open tube network of ≈ 0.45 M
-//! triangles, camera in the trachea looking down), so CPU and GPU figures compare directly.
+//! The scene and poses are those of `benches/render.rs` (the real adult airway,
+//! `anatomy::grow(TreeParams::adult(), 1)` meshed by `mesh::build` with default parameters,
+//! camera at eight points of the trachea looking down towards the carina), so CPU and GPU
+//! figures compare directly. Building the scene takes tens of seconds before the first
+//! measurement.
 //!
 //! Run: `cargo bench -p bronchosim --features gpu --bench gpu`. Without an adapter the bench
 //! prints why and measures nothing.
 
 use std::hint::black_box;
 
+use bronchosim::anatomy::{AirwayTree, TreeParams, grow};
 use bronchosim::camera::Camera;
 use bronchosim::gpu::{GpuContext, GpuRenderer, GpuScene};
+use bronchosim::mesh::{MeshParams, build};
 use bronchosim::pose::Pose;
-use bronchosim::raycast::shapes::tube_network;
 use bronchosim::render::{Appearance, Channels, MucosaTexture, Scene, TextureParams};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use glam::Vec3;
 
-fn scene() -> Scene {
-    let mesh = tube_network(9.0, 110.0, 7, 48, 1.0);
+fn scene() -> (Scene, AirwayTree) {
+    let tree = grow(&TreeParams::adult(), 1).expect("the adult preset grows");
+    let mesh = build(&tree, &MeshParams::default()).expect("the adult airway meshes");
     let texture = MucosaTexture::bake(1, &TextureParams::default()).expect("bakes");
-    Scene::new(mesh, Appearance::default(), texture).expect("valid scene")
+    let scene = Scene::new(mesh, Appearance::default(), texture)
+        .expect("valid scene")
+        .with_cartilage_from_tree(&tree);
+    (scene, tree)
 }
 
-/// Poses along the trachea, looking down with a little tilt (as in `benches/render.rs`).
-fn poses() -> Vec<Pose> {
+/// Eight poses on the trachea's centerline (20–80 % of the way down), looking at the carina
+/// with a little tilt (as in `benches/render.rs`).
+fn poses(tree: &AirwayTree) -> Vec<Pose> {
+    let trachea = tree.root().expect("a trachea");
+    let points = &trachea.points_mm;
+    let (Some(&top), Some(&carina)) = (points.first(), points.last()) else {
+        panic!("the trachea has a centerline");
+    };
     (0..8)
         .map(|i| {
-            let f = i as f32 / 8.0;
-            let eye = Vec3::new(
-                2.0 * (f * 6.0).sin(),
-                1.5 * (f * 4.0).cos(),
-                -20.0 - 70.0 * f,
-            );
-            let forward = Vec3::new(0.15 * (f * 5.0).cos(), 0.1 * (f * 3.0).sin(), -1.0);
-            Pose::looking(eye, forward, Vec3::Y).expect("valid pose")
+            let f = 0.2 + 0.6 * i as f32 / 7.0;
+            let eye = top.lerp(carina, f);
+            let tilt = Vec3::new(0.1 * (f * 9.0).cos(), 0.08 * (f * 7.0).sin(), 0.0);
+            Pose::looking(eye, (carina - top).normalize() + tilt, Vec3::Y).expect("valid pose")
         })
         .collect()
 }
@@ -52,11 +63,11 @@ fn bench_gpu(c: &mut Criterion) {
         }
     };
     eprintln!("adapter: {}", context.describe());
-    let scene = scene();
+    let (scene, tree) = scene();
     eprintln!("scene: {} triangles", scene.mesh.triangle_count());
     let gpu_scene = GpuScene::new(&context, &scene).expect("uploads");
     let camera = Camera::default_bronchoscope();
-    let poses = poses();
+    let poses = poses(&tree);
     let mut renderer = GpuRenderer::with_batch(&context, &gpu_scene, &camera, poses.len() as u32)
         .expect("renderer");
 
@@ -65,6 +76,12 @@ fn bench_gpu(c: &mut Criterion) {
         b.iter(|| {
             k = (k + 1) % poses.len();
             black_box(renderer.render(&poses[k], Channels::ALL).expect("renders"));
+        })
+    });
+    c.bench_function("gpu_depth_256", |b| {
+        b.iter(|| {
+            k = (k + 1) % poses.len();
+            black_box(renderer.render(&poses[k], Channels::DEPTH).expect("renders"));
         })
     });
     let mut group = c.benchmark_group("gpu_batch8");
