@@ -81,7 +81,11 @@ fn bench_gpu(c: &mut Criterion) {
     c.bench_function("gpu_depth_256", |b| {
         b.iter(|| {
             k = (k + 1) % poses.len();
-            black_box(renderer.render(&poses[k], Channels::DEPTH).expect("renders"));
+            black_box(
+                renderer
+                    .render(&poses[k], Channels::DEPTH)
+                    .expect("renders"),
+            );
         })
     });
     let mut group = c.benchmark_group("gpu_batch8");
