@@ -23,7 +23,7 @@ const POSE_WORDS: usize = 16;
 /// Words of the `Params` uniform (20 scalars, then four `vec4` colours).
 const PARAMS_WORDS: usize = 36;
 /// Poses per submit unless asked otherwise. On a real GPU one 256×256 frame is too small to fill
-/// the device and a submit plus read-back costs tens of microseconds, so batches pay; on
+/// the device and every submit plus read-back has a fixed cost, so batches should pay; on
 /// lavapipe they do not (see `docs/benchmarks.md`), and `with_batch(.., 1)` is as fast.
 pub const DEFAULT_BATCH: u32 = 8;
 
