@@ -45,6 +45,7 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+pub mod cues;
 pub mod increment;
 pub mod metrics;
 pub mod powell;
