@@ -26,16 +26,28 @@ pub enum ImageError {
         /// width × height.
         expected: usize,
     },
-    /// PNG encoding or the file system failed.
-    #[error("cannot write PNG ({source}): {path}")]
-    Png {
+    /// The file could not be written.
+    #[error("cannot write ({source}): {path}")]
+    Io {
         /// The underlying error.
-        source: image::ImageError,
+        source: std::io::Error,
         /// The file.
         path: String,
     },
-    /// EXR encoding or the file system failed.
-    #[error("cannot write EXR ({source}): {path}")]
+    /// PNG encoding into memory failed.
+    #[error("cannot encode PNG: {source}")]
+    PngEncode {
+        /// The underlying error.
+        source: image::ImageError,
+    },
+    /// EXR encoding into memory failed.
+    #[error("cannot encode EXR: {source}")]
+    ExrEncode {
+        /// The underlying error.
+        source: exr::error::Error,
+    },
+    /// An EXR file could not be read.
+    #[error("cannot read EXR ({source}): {path}")]
     Exr {
         /// The underlying error.
         source: exr::error::Error,
@@ -44,8 +56,49 @@ pub enum ImageError {
     },
 }
 
-fn check(channel: &'static str, len: usize, frame: &Frame) -> Result<(), ImageError> {
-    let expected = frame.width as usize * frame.height as usize;
+fn write_file(bytes: &[u8], path: &Path) -> Result<(), ImageError> {
+    std::fs::write(path, bytes).map_err(|source| ImageError::Io {
+        source,
+        path: path.display().to_string(),
+    })
+}
+
+fn rgb_bytes(frame: &Frame) -> Vec<u8> {
+    frame.rgb.iter().flatten().copied().collect()
+}
+
+/// Writes the sRGB colour channel as an 8-bit RGB PNG.
+pub fn write_rgb_png(frame: &Frame, path: &Path) -> Result<(), ImageError> {
+    write_file(
+        &encode_rgb_png(&rgb_bytes(frame), frame.width, frame.height)?,
+        path,
+    )
+}
+
+/// Writes branch ids as a 16-bit grayscale PNG; `Frame::NO_BRANCH` (65535) marks no hit.
+pub fn write_ids_png(frame: &Frame, path: &Path) -> Result<(), ImageError> {
+    let png = encode_gray16_png("branch_ids", &frame.branch_ids, frame.width, frame.height)?;
+    write_file(&png, path)
+}
+
+/// Writes depth (camera z, millimetres, 0 = no hit) as a one-channel (`Z`) f32 OpenEXR file.
+pub fn write_depth_exr(frame: &Frame, path: &Path) -> Result<(), ImageError> {
+    write_file(
+        &encode_depth_exr(&frame.depth_mm, frame.width, frame.height)?,
+        path,
+    )
+}
+
+/// Writes camera-frame unit normals as f32 OpenEXR channels `R`, `G`, `B` = x, y, z (zero = no
+/// hit).
+pub fn write_normals_exr(frame: &Frame, path: &Path) -> Result<(), ImageError> {
+    let exr = encode_normals_exr(&frame.normals_camera, frame.width, frame.height)?;
+    write_file(&exr, path)
+}
+
+/// Checks that a channel of `width × height` pixels has `len` samples.
+fn check_len(channel: &'static str, len: usize, width: u32, height: u32) -> Result<(), ImageError> {
+    let expected = width as usize * height as usize;
     if len == expected && expected > 0 {
         Ok(())
     } else {
@@ -57,46 +110,53 @@ fn check(channel: &'static str, len: usize, frame: &Frame) -> Result<(), ImageEr
     }
 }
 
-fn save_png(
+fn encode_png(
     bytes: &[u8],
-    frame: &Frame,
+    width: u32,
+    height: u32,
     color: image::ExtendedColorType,
-    path: &Path,
-) -> Result<(), ImageError> {
-    image::save_buffer(path, bytes, frame.width, frame.height, color).map_err(|source| {
-        ImageError::Png {
-            source,
-            path: path.display().to_string(),
-        }
-    })
+) -> Result<Vec<u8>, ImageError> {
+    use image::ImageEncoder as _;
+    let mut out = Vec::with_capacity(bytes.len() / 2 + 1024);
+    image::codecs::png::PngEncoder::new(&mut out)
+        .write_image(bytes, width, height, color)
+        .map_err(|source| ImageError::PngEncode { source })?;
+    Ok(out)
 }
 
-/// Writes the sRGB colour channel as an 8-bit RGB PNG.
-pub fn write_rgb_png(frame: &Frame, path: &Path) -> Result<(), ImageError> {
-    check("rgb", frame.rgb.len(), frame)?;
-    let bytes: Vec<u8> = frame.rgb.iter().flatten().copied().collect();
-    save_png(&bytes, frame, image::ExtendedColorType::Rgb8, path)
+/// Encodes interleaved 8-bit sRGB (`width · height · 3` bytes) as an RGB PNG in memory, so a
+/// dataset writer can hash it and write it atomically.
+pub fn encode_rgb_png(rgb: &[u8], width: u32, height: u32) -> Result<Vec<u8>, ImageError> {
+    check_len("rgb", rgb.len() / 3, width, height)?;
+    if rgb.len() % 3 != 0 {
+        return Err(ImageError::Channel {
+            channel: "rgb",
+            len: rgb.len(),
+            expected: width as usize * height as usize * 3,
+        });
+    }
+    encode_png(rgb, width, height, image::ExtendedColorType::Rgb8)
 }
 
-/// Writes branch ids as a 16-bit grayscale PNG; `Frame::NO_BRANCH` (65535) marks no hit.
-pub fn write_ids_png(frame: &Frame, path: &Path) -> Result<(), ImageError> {
-    check("branch_ids", frame.branch_ids.len(), frame)?;
-    // `save_buffer` takes 16-bit samples as native-endian bytes (the PNG itself is big-endian).
-    let bytes: Vec<u8> = frame
-        .branch_ids
-        .iter()
-        .flat_map(|id| id.to_ne_bytes())
-        .collect();
-    save_png(&bytes, frame, image::ExtendedColorType::L16, path)
+/// Encodes 16-bit samples (branch ids, artifact masks) as a 16-bit grayscale PNG in memory.
+pub fn encode_gray16_png(
+    channel: &'static str,
+    samples: &[u16],
+    width: u32,
+    height: u32,
+) -> Result<Vec<u8>, ImageError> {
+    check_len(channel, samples.len(), width, height)?;
+    // The encoder takes 16-bit samples as native-endian bytes (the PNG itself is big-endian).
+    let bytes: Vec<u8> = samples.iter().flat_map(|s| s.to_ne_bytes()).collect();
+    encode_png(&bytes, width, height, image::ExtendedColorType::L16)
 }
 
-fn write_exr(
+fn encode_exr(
     width: u32,
     height: u32,
     layer_name: &str,
     channels: Vec<(&str, Vec<f32>)>,
-    path: &Path,
-) -> Result<(), ImageError> {
+) -> Result<Vec<u8>, ImageError> {
     let list = channels
         .into_iter()
         .map(|(name, samples)| AnyChannel::new(name, FlatSamples::F32(samples)))
@@ -107,39 +167,78 @@ fn write_exr(
         Encoding::SMALL_LOSSLESS,
         AnyChannels::sort(list),
     );
+    let mut out = std::io::Cursor::new(Vec::new());
     Image::from_layer(layer)
         .write()
-        .to_file(path)
-        .map_err(|source| ImageError::Exr {
-            source,
-            path: path.display().to_string(),
+        .to_buffered(&mut out)
+        .map_err(|source| ImageError::ExrEncode { source })?;
+    Ok(out.into_inner())
+}
+
+/// Encodes depth (camera z, mm, 0 = no hit) as a one-channel (`Z`) f32 OpenEXR file in memory.
+pub fn encode_depth_exr(depth_mm: &[f32], width: u32, height: u32) -> Result<Vec<u8>, ImageError> {
+    check_len("depth_mm", depth_mm.len(), width, height)?;
+    encode_exr(width, height, "depth_mm", vec![("Z", depth_mm.to_vec())])
+}
+
+/// Encodes depth as a 16-bit PNG in units of 0.01 mm (0 = no surface, saturating at 655.35 mm),
+/// for tools without an EXR reader.
+pub fn encode_depth_png16(
+    depth_mm: &[f32],
+    width: u32,
+    height: u32,
+) -> Result<Vec<u8>, ImageError> {
+    let centi: Vec<u16> = depth_mm
+        .iter()
+        .map(|&d| {
+            if d.is_finite() && d > 0.0 {
+                (f64::from(d) * 100.0).round().clamp(1.0, 65535.0) as u16
+            } else {
+                0
+            }
         })
+        .collect();
+    encode_gray16_png("depth_mm", &centi, width, height)
 }
 
-/// Writes depth (camera z, millimetres, 0 = no hit) as a one-channel (`Z`) f32 OpenEXR file.
-pub fn write_depth_exr(frame: &Frame, path: &Path) -> Result<(), ImageError> {
-    check("depth_mm", frame.depth_mm.len(), frame)?;
-    write_exr(
-        frame.width,
-        frame.height,
-        "depth_mm",
-        vec![("Z", frame.depth_mm.clone())],
-        path,
-    )
-}
-
-/// Writes camera-frame unit normals as f32 OpenEXR channels `R`, `G`, `B` = x, y, z (zero = no
-/// hit).
-pub fn write_normals_exr(frame: &Frame, path: &Path) -> Result<(), ImageError> {
-    check("normals_camera", frame.normals_camera.len(), frame)?;
-    let axis = |k: usize| frame.normals_camera.iter().map(|n| n[k]).collect();
-    write_exr(
-        frame.width,
-        frame.height,
+/// Encodes camera-frame unit normals as f32 OpenEXR channels `R`, `G`, `B` = x, y, z in memory.
+pub fn encode_normals_exr(
+    normals_camera: &[[f32; 3]],
+    width: u32,
+    height: u32,
+) -> Result<Vec<u8>, ImageError> {
+    check_len("normals_camera", normals_camera.len(), width, height)?;
+    let axis = |k: usize| normals_camera.iter().map(|n| n[k]).collect();
+    encode_exr(
+        width,
+        height,
         "normals_camera",
         vec![("R", axis(0)), ("G", axis(1)), ("B", axis(2))],
-        path,
     )
+}
+
+/// Encodes camera-frame normals as an 8-bit RGB PNG of `(n + 1) / 2` (zero normals, no hit,
+/// become black).
+pub fn encode_normals_png(
+    normals_camera: &[[f32; 3]],
+    width: u32,
+    height: u32,
+) -> Result<Vec<u8>, ImageError> {
+    check_len("normals_camera", normals_camera.len(), width, height)?;
+    let bytes: Vec<u8> = normals_camera
+        .iter()
+        .flat_map(|n| {
+            let hit = n.iter().any(|c| *c != 0.0);
+            n.map(|c| {
+                if hit {
+                    ((c.clamp(-1.0, 1.0) + 1.0) * 0.5 * 255.0).round() as u8
+                } else {
+                    0
+                }
+            })
+        })
+        .collect();
+    encode_png(&bytes, width, height, image::ExtendedColorType::Rgb8)
 }
 
 /// Reads a one-channel `Z` depth EXR back (for tests and loaders): `(width, height, depth_mm)`.

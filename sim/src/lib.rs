@@ -30,6 +30,7 @@ pub mod airway;
 pub mod anatomy;
 pub mod artifacts;
 pub mod camera;
+pub mod dataset;
 pub mod flight;
 #[cfg(feature = "gpu")]
 pub mod gpu;

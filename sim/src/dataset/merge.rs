@@ -1,0 +1,208 @@
+//! Joining the shards of one job into the dataset an unsharded run writes.
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use super::{DatasetError, FileEntry, Manifest, io_err, list_files, write_atomic};
+
+/// Whether a manifest path is a `frames.jsonl` (the only file shards split by lines), and which
+/// patient it belongs to.
+fn jsonl_patient(path: &str) -> Option<usize> {
+    if path == "frames.jsonl" {
+        return Some(0);
+    }
+    let folder = path.strip_suffix("/frames.jsonl")?;
+    folder.strip_prefix("patient_")?.parse().ok()
+}
+
+fn mismatch(reason: String) -> DatasetError {
+    DatasetError::Mismatch { reason }
+}
+
+/// Checks the shard folders (one job: same scenario, seeds and version; every shard `i/N` once;
+/// every file as its manifest says) and writes their union into `out`, which must not exist or
+/// be empty: shared files once (they must be identical), per-frame files from their shard, and
+/// each `frames.jsonl` with the lines of every shard in frame order. The result, manifest
+/// included, is byte-identical to the unsharded run's. On error nothing is left in `out`.
+pub fn merge(shard_dirs: &[PathBuf], out: &Path) -> Result<Manifest, DatasetError> {
+    if shard_dirs.is_empty() {
+        return Err(mismatch("no shard folders given".to_owned()));
+    }
+    let manifests: Vec<Manifest> = shard_dirs
+        .iter()
+        .map(|d| Manifest::load(d))
+        .collect::<Result<_, _>>()?;
+    let first = &manifests[0];
+    let Some(shard0) = first.shard else {
+        return Err(mismatch(format!(
+            "{} is a whole dataset, not a shard",
+            shard_dirs[0].display()
+        )));
+    };
+    let count = shard0.count as usize;
+    let mut seen = vec![None::<&Path>; count];
+    for (m, dir) in manifests.iter().zip(shard_dirs) {
+        let Some(shard) = m.shard else {
+            return Err(mismatch(format!(
+                "{} is a whole dataset, not a shard",
+                dir.display()
+            )));
+        };
+        if shard.count as usize != count {
+            return Err(mismatch(format!(
+                "{} is shard {shard} but {} is shard {shard0}: different shard counts",
+                dir.display(),
+                shard_dirs[0].display()
+            )));
+        }
+        let same_job = m.schema == first.schema
+            && m.bronchosim_version == first.bronchosim_version
+            && m.scenario == first.scenario
+            && m.seeds == first.seeds
+            && m.frames == first.frames
+            && m.conventions == first.conventions;
+        if !same_job {
+            return Err(mismatch(format!(
+                "{} and {} come from different jobs (scenario, seeds or bronchosim version differ)",
+                dir.display(),
+                shard_dirs[0].display()
+            )));
+        }
+        if let Some(other) = seen[shard.index as usize].replace(dir) {
+            return Err(mismatch(format!(
+                "shard {shard} is given twice: {} and {}",
+                other.display(),
+                dir.display()
+            )));
+        }
+    }
+    if let Some(missing) = seen.iter().position(Option::is_none) {
+        return Err(mismatch(format!(
+            "shard {missing}/{count} is missing (every shard of the job must be given)"
+        )));
+    }
+    for (m, dir) in manifests.iter().zip(shard_dirs) {
+        m.verify(dir)?;
+    }
+
+    // Plan the union: path → where it comes from; frames.jsonl lines per path.
+    let mut sources: BTreeMap<&str, (&FileEntry, &Path)> = BTreeMap::new();
+    let mut jsonl: BTreeMap<&str, Vec<(usize, String)>> = BTreeMap::new();
+    for (m, dir) in manifests.iter().zip(shard_dirs) {
+        for entry in &m.files {
+            if jsonl_patient(&entry.path).is_some() {
+                let path = dir.join(&entry.path);
+                let text = fs::read_to_string(&path).map_err(io_err("read", &path))?;
+                let lines = jsonl.entry(entry.path.as_str()).or_default();
+                for line in text.lines().filter(|l| !l.is_empty()) {
+                    let index = serde_json::from_str::<serde_json::Value>(line)
+                        .ok()
+                        .and_then(|v| v.get("index").and_then(serde_json::Value::as_u64))
+                        .ok_or_else(|| DatasetError::Corrupt {
+                            what: "a line without a frame `index`".to_owned(),
+                            path: path.clone(),
+                        })?;
+                    lines.push((index as usize, format!("{line}\n")));
+                }
+                continue;
+            }
+            match sources.get(entry.path.as_str()) {
+                Some((other, other_dir)) if other.sha256 != entry.sha256 => {
+                    return Err(mismatch(format!(
+                        "`{}` differs between {} and {}",
+                        entry.path,
+                        other_dir.display(),
+                        dir.display()
+                    )));
+                }
+                Some(_) => {}
+                None => {
+                    sources.insert(entry.path.as_str(), (entry, dir.as_path()));
+                }
+            }
+        }
+    }
+    for (path, lines) in &mut jsonl {
+        lines.sort_by_key(|(i, _)| *i);
+        let patient = jsonl_patient(path).unwrap_or(0);
+        let expected = first.frames.get(patient).copied().unwrap_or(0);
+        let indices: Vec<usize> = lines.iter().map(|(i, _)| *i).collect();
+        if indices != (0..expected).collect::<Vec<_>>() {
+            return Err(mismatch(format!(
+                "`{path}` does not hold frames 0..{expected} exactly once across the shards \
+                 (got {} lines)",
+                indices.len()
+            )));
+        }
+    }
+
+    let staging = staging_dir(out)?;
+    let result = (|| {
+        for (path, (_, dir)) in &sources {
+            let from = dir.join(path);
+            let to = staging.join(path);
+            if let Some(parent) = to.parent() {
+                fs::create_dir_all(parent).map_err(io_err("create folder", parent))?;
+            }
+            // A hard link costs nothing for the large per-frame files; fall back to a copy
+            // across file systems.
+            if fs::hard_link(&from, &to).is_err() {
+                fs::copy(&from, &to).map_err(io_err("copy", &from))?;
+            }
+        }
+        for (path, lines) in &jsonl {
+            let text: String = lines.iter().map(|(_, l)| l.as_str()).collect();
+            write_atomic(&staging.join(path), text.as_bytes())?;
+        }
+        let manifest = Manifest {
+            shard: None,
+            files: list_files(&staging)?,
+            ..first.clone()
+        };
+        manifest.save(&staging)?;
+        if out.exists() {
+            fs::remove_dir(out).map_err(io_err("replace empty folder", out))?;
+        }
+        fs::rename(&staging, out).map_err(io_err("rename", out))?;
+        Ok(manifest)
+    })();
+    if result.is_err() {
+        let _ = fs::remove_dir_all(&staging);
+    }
+    result
+}
+
+/// A fresh staging folder beside `out`; refuses an `out` that is a file or a non-empty folder.
+fn staging_dir(out: &Path) -> Result<PathBuf, DatasetError> {
+    if out.is_file() {
+        return Err(mismatch(format!(
+            "--out must be a folder, but a file is there: {}",
+            out.display()
+        )));
+    }
+    if out.is_dir() {
+        let mut entries = fs::read_dir(out).map_err(io_err("list", out))?;
+        if entries.next().is_some() {
+            return Err(mismatch(format!(
+                "output folder is not empty: {}",
+                out.display()
+            )));
+        }
+    }
+    let parent = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    fs::create_dir_all(&parent).map_err(io_err("create folder", &parent))?;
+    let name = out
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "merged".to_owned());
+    let staging = parent.join(format!(".{name}.merge-{}", std::process::id()));
+    if staging.exists() {
+        fs::remove_dir_all(&staging).map_err(io_err("remove", &staging))?;
+    }
+    fs::create_dir_all(&staging).map_err(io_err("create folder", &staging))?;
+    Ok(staging)
+}
