@@ -35,6 +35,7 @@
 pub mod airway;
 pub mod camera;
 mod error;
+pub mod generate;
 pub mod library;
 pub mod output;
 pub mod render;

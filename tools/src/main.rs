@@ -39,6 +39,20 @@ enum Command {
     ///
     /// Example: bronchosim render --airway out/p7 --pose "0 -2 60 1 0 0 0" --out out/frame
     Render(commands::render::RenderArgs),
+    /// Write a training set from a scenario: manifest.json, airway.glb/json/ply, camera.json,
+    /// poses.tum, frames.jsonl and rgb/, clean/, depth/, normals/, ids/, masks/ per frame.
+    ///
+    /// Example: bronchosim generate --out out/quickstart
+    Generate(commands::generate::GenerateArgs),
+    /// Join the folders of `generate --shard i/N` runs into the dataset an unsharded run writes
+    /// (checks that they are one job, complete, and match their manifests).
+    ///
+    /// Example: bronchosim merge out/s0 out/s1 --out out/merged
+    Merge(commands::merge::MergeArgs),
+    /// Write a PNG grid of a dataset's frames: rgb, clean, depth and artifact masks.
+    ///
+    /// Example: bronchosim contact-sheet out/quickstart
+    ContactSheet(commands::contact_sheet::ContactSheetArgs),
 }
 
 fn main() -> ExitCode {
@@ -54,6 +68,9 @@ fn main() -> ExitCode {
         Command::Grow(args) => commands::grow::run(&args),
         Command::Eval(args) => commands::eval::run(&args),
         Command::Render(args) => commands::render::run(&args),
+        Command::Generate(args) => commands::generate::run(&args),
+        Command::Merge(args) => commands::merge::run(&args),
+        Command::ContactSheet(args) => commands::contact_sheet::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

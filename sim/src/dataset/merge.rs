@@ -60,7 +60,7 @@ pub fn merge(shard_dirs: &[PathBuf], out: &Path) -> Result<Manifest, DatasetErro
             && m.bronchosim_version == first.bronchosim_version
             && m.scenario == first.scenario
             && m.seeds == first.seeds
-            && m.frames == first.frames
+            && m.frames.len() == first.frames.len()
             && m.conventions == first.conventions;
         if !same_job {
             return Err(mismatch(format!(
@@ -84,6 +84,25 @@ pub fn merge(shard_dirs: &[PathBuf], out: &Path) -> Result<Manifest, DatasetErro
     }
     for (m, dir) in manifests.iter().zip(shard_dirs) {
         m.verify(dir)?;
+    }
+    // Each patient's frame count, from the shards that hold it (they must agree).
+    let mut frames = vec![None; first.frames.len()];
+    for (m, dir) in manifests.iter().zip(shard_dirs) {
+        for (p, (have, theirs)) in frames.iter_mut().zip(&m.frames).enumerate() {
+            match (*have, *theirs) {
+                (Some(a), Some(b)) if a != b => {
+                    return Err(mismatch(format!(
+                        "patient {p} has {a} frames in one shard and {b} in {}",
+                        dir.display()
+                    )));
+                }
+                (None, Some(b)) => *have = Some(b),
+                _ => {}
+            }
+        }
+    }
+    if let Some(p) = frames.iter().position(Option::is_none) {
+        return Err(mismatch(format!("no shard holds patient {p}")));
     }
 
     // Plan the union: path → where it comes from; frames.jsonl lines per path.
@@ -126,7 +145,7 @@ pub fn merge(shard_dirs: &[PathBuf], out: &Path) -> Result<Manifest, DatasetErro
     for (path, lines) in &mut jsonl {
         lines.sort_by_key(|(i, _)| *i);
         let patient = jsonl_patient(path).unwrap_or(0);
-        let expected = first.frames.get(patient).copied().unwrap_or(0);
+        let expected = frames.get(patient).copied().flatten().unwrap_or(0);
         let indices: Vec<usize> = lines.iter().map(|(i, _)| *i).collect();
         if indices != (0..expected).collect::<Vec<_>>() {
             return Err(mismatch(format!(
@@ -157,6 +176,7 @@ pub fn merge(shard_dirs: &[PathBuf], out: &Path) -> Result<Manifest, DatasetErro
         }
         let manifest = Manifest {
             shard: None,
+            frames: frames.clone(),
             files: list_files(&staging)?,
             ..first.clone()
         };

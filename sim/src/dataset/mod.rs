@@ -19,6 +19,7 @@
 
 mod merge;
 mod record;
+mod sheet;
 
 use std::fmt;
 use std::fs;
@@ -31,6 +32,7 @@ use sha2::{Digest as _, Sha256};
 
 pub use merge::merge;
 pub use record::{FrameRecord, LandmarkRecord};
+pub use sheet::contact_sheet;
 
 /// The manifest's file name.
 pub const MANIFEST: &str = "manifest.json";
@@ -235,8 +237,9 @@ pub struct Manifest {
     pub seeds: Seeds,
     /// Which shard this folder is; `None` for a whole (or merged) dataset.
     pub shard: Option<Shard>,
-    /// Frames of each patient's flight (all of them, whatever the shard).
-    pub frames: Vec<usize>,
+    /// Frames of each patient's flight (all of them, whatever the shard); `null` for a
+    /// patient that a shard of a multi-patient job does not hold.
+    pub frames: Vec<Option<usize>>,
     /// Units and frames.
     pub conventions: Conventions,
     /// Every file but the manifest, sorted by path.

@@ -46,7 +46,7 @@ fn manifest(shard: Option<Shard>, files: Vec<FileEntry>, frames: usize) -> Manif
             patients: vec![1],
         },
         shard,
-        frames: vec![frames],
+        frames: vec![Some(frames)],
         conventions: Conventions::current(&[("bubbles", 1)]),
         files,
     }

@@ -1,5 +1,9 @@
 //! One module per subcommand.
 
+pub mod contact_sheet;
 pub mod eval;
+pub mod generate;
 pub mod grow;
+pub mod merge;
 pub mod render;
+pub mod scenario_arg;

@@ -1,0 +1,837 @@
+//! The training-set generator: a scenario in, a dataset folder out (DESIGN.md, "File formats").
+//!
+//! Per patient: grow (or load) the airway, plan the flight, resolve the artifact timeline; per
+//! frame: render the clean view with every channel, render the sub-frames of the exposure and
+//! average them (motion blur that agrees with the poses), apply the artifacts, compute the
+//! ground-truth labels, and write every file atomically, the frame's resume record last. When
+//! every frame is there, `frames.jsonl`, `poses.tum` and finally `manifest.json` are written.
+//!
+//! Frames are rendered in parallel, each from its own seeded streams, so the bytes do not depend
+//! on the thread count; an interrupted job is finished by running it again with `resume`, which
+//! skips the frames whose record exists and gives the same bytes as an uninterrupted run.
+
+use std::collections::BTreeSet;
+use std::fs;
+use std::path::{Path, PathBuf};
+#[cfg(feature = "gpu")]
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use bronchosim::airway::{Airway, AirwayError};
+use bronchosim::anatomy::{BranchId, grow};
+use bronchosim::artifacts::{
+    self, ArtifactError, ArtifactInput, ArtifactKind, ArtifactSchedule, DegradedThresholds,
+};
+use bronchosim::camera::Camera;
+use bronchosim::dataset::{
+    self, Conventions, DATASET_SCHEMA, DatasetError, FRAME_DIRS, FrameRecord, LandmarkRecord,
+    MANIFEST, Manifest, PARTIAL_DIR, Seeds, Shard, frame_file, patient_dir, write_atomic,
+};
+use bronchosim::flight::{self, Flight, FlightError};
+use bronchosim::images::{self, ImageError};
+use bronchosim::labels::{LandmarkSet, frame_labels};
+use bronchosim::mesh::{self, MeshParams};
+use bronchosim::pose::{Pose, StampedPose, to_tum};
+use bronchosim::render::{
+    Appearance, Channels, CpuRenderer, Frame, MucosaTexture, RenderError, Scene, TextureParams,
+};
+use bronchosim::seed::stable_hash;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::airway::AirwaySource;
+use crate::output::{DepthFormat, NormalsFormat, OutputFile};
+use crate::render::{Backend, Channel};
+use crate::{Problem, Scenario};
+
+/// How to run a generation job besides what the scenario says.
+#[derive(Clone, Debug)]
+pub struct GenerateOptions {
+    /// Which part of the job this run does.
+    pub shard: Shard,
+    /// Finish an interrupted job in the output folder instead of refusing it.
+    pub resume: bool,
+    /// Replace the dataset files of a non-empty output folder.
+    pub force: bool,
+    /// Renderer, overriding `[render] backend`.
+    pub backend: Option<Backend>,
+    /// Folder that relative paths in the scenario (`airway.path`) are relative to.
+    pub scenario_dir: PathBuf,
+}
+
+impl Default for GenerateOptions {
+    fn default() -> Self {
+        Self {
+            shard: Shard::WHOLE,
+            resume: false,
+            force: false,
+            backend: None,
+            scenario_dir: PathBuf::from("."),
+        }
+    }
+}
+
+/// How far a job is, for progress bars.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Progress {
+    /// Building patient `patient`'s airway and flight (meshing takes seconds).
+    Preparing {
+        /// The patient, from 0.
+        patient: usize,
+    },
+    /// Frames done of this run's frames, across patients (resumed frames count as done).
+    Frames {
+        /// Frames written.
+        done: usize,
+        /// Frames this run (shard) writes.
+        total: usize,
+    },
+    /// Writing `frames.jsonl`, `poses.tum` and the manifest.
+    Finishing,
+}
+
+/// What a finished job did.
+#[derive(Clone, Debug)]
+pub struct GenerateSummary {
+    /// The dataset folder.
+    pub dataset_dir: PathBuf,
+    /// Frames of this run's shard.
+    pub frames: usize,
+    /// Frames found already written (resume).
+    pub resumed_frames: usize,
+    /// Frames with the degraded flag.
+    pub degraded_frames: usize,
+    /// The renderer that drew the frames.
+    pub backend: Backend,
+    /// Why the GPU backend was not used, when it was asked for and fell back to the CPU.
+    pub fallback: Option<String>,
+    /// The manifest written.
+    pub manifest: Manifest,
+}
+
+/// Why a generation job failed. [`GenerateError::is_bad_input`] separates the user's mistakes
+/// (exit 2) from failures of the job (exit 1).
+#[derive(Debug, thiserror::Error)]
+pub enum GenerateError {
+    /// The scenario is not allowed.
+    #[error("scenario: {0}")]
+    Scenario(#[from] Problem),
+    /// The output folder is not empty and neither `--force` nor `--resume` says what to do.
+    #[error("{reason}: {path}")]
+    Output {
+        /// What is there and which flag to pass.
+        reason: String,
+        /// The folder.
+        path: PathBuf,
+    },
+    /// The airway could not be loaded or built.
+    #[error("airway: {0}")]
+    Airway(#[from] AirwayError),
+    /// The flight does not fit this airway (a route name it lacks, names out of order).
+    #[error("flight: {0}")]
+    Flight(#[from] FlightError),
+    /// The artifact timeline is not allowed.
+    #[error("artifacts: {0}")]
+    Artifacts(#[from] ArtifactError),
+    /// The renderer failed.
+    #[error("render: {0}")]
+    Render(String),
+    /// An image could not be encoded.
+    #[error("image: {0}")]
+    Image(#[from] ImageError),
+    /// Writing or reading the dataset failed.
+    #[error("{0}")]
+    Dataset(#[from] DatasetError),
+}
+
+impl GenerateError {
+    /// Whether the error is the user's input (scenario, airway folder, flags): exit code 2.
+    pub fn is_bad_input(&self) -> bool {
+        match self {
+            GenerateError::Scenario(_)
+            | GenerateError::Output { .. }
+            | GenerateError::Flight(_)
+            | GenerateError::Artifacts(_) => true,
+            GenerateError::Airway(e) => !matches!(e, AirwayError::Io { .. }),
+            _ => false,
+        }
+    }
+}
+
+impl From<RenderError> for GenerateError {
+    fn from(e: RenderError) -> Self {
+        GenerateError::Render(e.to_string())
+    }
+}
+
+/// The seed of patient `patient` of a scenario: the scenario seed itself for a one-patient
+/// scenario, so that a patient's dataset does not depend on how many were asked for otherwise.
+pub fn patient_seed(scenario_seed: u64, patients: u32, patient: usize) -> u64 {
+    if patients == 1 {
+        scenario_seed
+    } else {
+        stable_hash(scenario_seed, "scenario.patient", patient as u64)
+    }
+}
+
+/// Everything about one patient that every frame needs.
+pub struct PatientWorld {
+    /// The patient's seed.
+    pub seed: u64,
+    /// The airway.
+    pub airway: Airway,
+    /// The render scene over its mesh.
+    pub scene: Scene,
+    /// The camera.
+    pub camera: Camera,
+    /// The planned flight.
+    pub flight: Flight,
+    /// The resolved artifact timeline.
+    pub schedule: ArtifactSchedule,
+    /// Landmarks of the named branches (the paper's landmarks).
+    pub landmarks: LandmarkSet,
+    /// Landmarks of every branch (for the visible-branch set).
+    pub all_branches: LandmarkSet,
+}
+
+impl PatientWorld {
+    /// Builds patient `patient` of `scenario`: airway (grown from the patient seed, or loaded),
+    /// scene, flight, artifact timeline.
+    pub fn build(
+        scenario: &Scenario,
+        patient: usize,
+        scenario_dir: &Path,
+    ) -> Result<PatientWorld, GenerateError> {
+        let seed = patient_seed(scenario.scenario.seed, scenario.scenario.patients, patient);
+        let camera = scenario.camera()?;
+        let airway = match scenario.airway_source()? {
+            AirwaySource::Grow(params) => {
+                let tree = grow(&params, seed).map_err(|e| {
+                    GenerateError::Scenario(Problem::OutOfRange {
+                        field: "airway".to_owned(),
+                        value: "these tree parameters".to_owned(),
+                        allowed: e.to_string(),
+                    })
+                })?;
+                let mesh = mesh::build(&tree, &MeshParams::default()).map_err(|e| {
+                    GenerateError::Render(format!("meshing the airway failed: {e}"))
+                })?;
+                Airway::new(tree, mesh)?
+            }
+            AirwaySource::Folder(path) => {
+                let dir = if path.is_absolute() {
+                    path
+                } else {
+                    scenario_dir.join(path)
+                };
+                Airway::load(&dir)?
+            }
+        };
+        let texture = MucosaTexture::bake(seed, &TextureParams::default())?;
+        let scene = Scene::new(airway.mesh().clone(), Appearance::default(), texture)?
+            .with_cartilage_from_tree(airway.tree());
+        let flight = flight::plan(&airway, &scenario.flight, camera.fps, seed)?;
+        let schedule = ArtifactSchedule::new(&scenario.artifacts, flight.duration_s(), seed)?;
+        let landmarks = LandmarkSet::new(airway.tree());
+        let all_branches = LandmarkSet::all_branches(airway.tree());
+        Ok(PatientWorld {
+            seed,
+            airway,
+            scene,
+            camera,
+            flight,
+            schedule,
+            landmarks,
+            all_branches,
+        })
+    }
+
+    fn branch_name(&self, id: BranchId) -> Option<String> {
+        self.airway
+            .tree()
+            .branches
+            .get(id as usize)
+            .and_then(|b| b.name.clone())
+    }
+
+    /// The exposure's sub-frame poses for frame `index` (empty for a sharp frame): `subframes`
+    /// poses evenly spread over the shutter time, centred on the frame time.
+    fn subframe_poses(&self, index: usize, base_shutter_s: f64, subframes: u32) -> Vec<Pose> {
+        let t = self.flight.frame_time_s(index);
+        let shutter = self
+            .schedule
+            .shutter_s(t, base_shutter_s, self.flight.fps());
+        if shutter <= 0.0 || subframes < 2 {
+            return Vec::new();
+        }
+        (0..subframes)
+            .map(|k| {
+                let f = f64::from(k) / f64::from(subframes - 1) - 0.5;
+                self.flight.sample(t + f * shutter).world_from_camera
+            })
+            .collect()
+    }
+}
+
+/// The frames of one patient this shard owns.
+fn owned_frames(frames: usize, patients: u32, patient: usize, shard: Shard, chunk: u32) -> Vec<usize> {
+    if patients > 1 {
+        if shard.owns(patient) {
+            (0..frames).collect()
+        } else {
+            Vec::new()
+        }
+    } else {
+        (0..frames)
+            .filter(|i| shard.owns(i / chunk.max(1) as usize))
+            .collect()
+    }
+}
+
+/// What the resume folder says the job is; a resumed run must be the same job.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct Job {
+    schema: u32,
+    bronchosim_version: String,
+    scenario: serde_json::Value,
+    shard: Shard,
+    backend: Backend,
+}
+
+/// Renders frames: the CPU reference ray caster, or the wgpu renderer behind a lock.
+enum Renderer {
+    Cpu(CpuRenderer),
+    #[cfg(feature = "gpu")]
+    Gpu(Mutex<bronchosim::gpu::GpuRenderer>),
+}
+
+impl Renderer {
+    fn new(
+        backend: Backend,
+        world: &PatientWorld,
+    ) -> Result<(Renderer, Backend, Option<String>), GenerateError> {
+        if backend == Backend::Gpu {
+            #[cfg(feature = "gpu")]
+            {
+                use bronchosim::gpu::{GpuContext, GpuRenderer, GpuScene};
+                let gpu = GpuContext::new().and_then(|ctx| {
+                    let scene = GpuScene::new(&ctx, &world.scene)?;
+                    GpuRenderer::new(&ctx, &scene, &world.camera)
+                });
+                match gpu {
+                    Ok(r) => return Ok((Renderer::Gpu(Mutex::new(r)), Backend::Gpu, None)),
+                    Err(e) => {
+                        let cpu = CpuRenderer::new(&world.camera)?;
+                        return Ok((Renderer::Cpu(cpu), Backend::Cpu, Some(e.to_string())));
+                    }
+                }
+            }
+            #[cfg(not(feature = "gpu"))]
+            {
+                let cpu = CpuRenderer::new(&world.camera)?;
+                return Ok((
+                    Renderer::Cpu(cpu),
+                    Backend::Cpu,
+                    Some("this build has no `gpu` feature".to_owned()),
+                ));
+            }
+        }
+        Ok((Renderer::Cpu(CpuRenderer::new(&world.camera)?), Backend::Cpu, None))
+    }
+
+    fn render(&self, world: &PatientWorld, poses: &[Pose], channels: Channels) -> Result<Vec<Frame>, GenerateError> {
+        match self {
+            Renderer::Cpu(r) => Ok(poses
+                .iter()
+                .map(|p| r.render(&world.scene, p, channels))
+                .collect()),
+            #[cfg(feature = "gpu")]
+            Renderer::Gpu(r) => {
+                let mut r = r
+                    .lock()
+                    .map_err(|_| GenerateError::Render("the GPU renderer's lock is poisoned".into()))?;
+                r.render_batch(poses, channels)
+                    .map_err(|e| GenerateError::Render(e.to_string()))
+            }
+        }
+    }
+}
+
+/// Colour only, for the sub-frames of an exposure.
+const RGB_ONLY: Channels = Channels {
+    rgb: true,
+    normals: false,
+    branch_ids: false,
+};
+
+/// Per-frame outputs of the scenario, and their encodings.
+struct FrameWriter<'a> {
+    scenario: &'a Scenario,
+    prefix: String,
+    thresholds: DegradedThresholds,
+}
+
+impl FrameWriter<'_> {
+    fn path(&self, rel: &str) -> String {
+        format!("{}{rel}", self.prefix)
+    }
+
+    fn wants(&self, channel: Channel) -> bool {
+        self.scenario.render.channels.contains(&channel)
+    }
+
+    /// Renders, degrades, labels and encodes frame `index`: its files and its record.
+    fn frame(
+        &self,
+        world: &PatientWorld,
+        renderer: &Renderer,
+        index: usize,
+    ) -> Result<(Vec<(String, Vec<u8>)>, FrameRecord), GenerateError> {
+        let render = &self.scenario.render;
+        let t = world.flight.frame_time_s(index);
+        let sample = world.flight.sample(t);
+        let pose = sample.world_from_camera;
+        let subposes = world.subframe_poses(index, render.shutter_s, render.subframes);
+        let mut poses = Vec::with_capacity(1 + subposes.len());
+        poses.push(pose);
+        let clean = renderer
+            .render(world, &poses, Channels::ALL)?
+            .pop()
+            .ok_or_else(|| GenerateError::Render("no frame rendered".to_owned()))?;
+        let (blurred, blur_px) = if subposes.is_empty() {
+            (None, 0.0)
+        } else {
+            let subs = renderer.render(world, &subposes, RGB_ONLY)?;
+            let flat: Vec<Vec<u8>> = subs
+                .iter()
+                .map(|f| f.rgb.iter().flatten().copied().collect())
+                .collect();
+            let views: Vec<&[u8]> = flat.iter().map(Vec::as_slice).collect();
+            let acc = artifacts::accumulate_subframes(&views, clean.width, clean.height);
+            let blur = artifacts::blur_length_px(
+                &world.camera,
+                &clean.depth_mm,
+                &subposes[0],
+                &subposes[subposes.len() - 1],
+            );
+            (Some(acc), blur)
+        };
+        let active = world.schedule.active_at(t);
+        let input = ArtifactInput {
+            camera: &world.camera,
+            frame_index: index as u64,
+            t_s: t,
+            seed: world.seed,
+            clean: &clean,
+            blurred_rgb: blurred.as_deref(),
+            blur_px,
+            wall_contact: sample.wall_contact,
+        };
+        let degraded = artifacts::apply(&input, &active);
+        let is_degraded = artifacts::is_degraded(&degraded.mask, blur_px, &self.thresholds);
+
+        let labels = frame_labels(
+            world.airway.tree(),
+            &world.landmarks,
+            &world.all_branches,
+            &world.camera,
+            &world.scene.bvh,
+            &pose,
+            Some(sample.branch),
+        );
+        let record = FrameRecord {
+            index,
+            t,
+            branch: world.branch_name(sample.branch),
+            degraded: is_degraded,
+            artifacts: degraded.kinds.iter().map(|k| k.as_str().to_owned()).collect(),
+            blur_px,
+            wall_contact: sample.wall_contact,
+            landmarks: labels
+                .landmarks
+                .iter()
+                .map(|l| LandmarkRecord {
+                    branch: l.branch.clone(),
+                    visible: l.visible,
+                    u: l.u,
+                    v: l.v,
+                })
+                .collect(),
+        };
+
+        let (w, h) = (clean.width, clean.height);
+        let mut files = Vec::new();
+        if self.wants(Channel::Rgb) {
+            files.push((
+                self.path(&frame_file("rgb", index, "png")),
+                images::encode_rgb_png(&degraded.rgb, w, h)?,
+            ));
+        }
+        if self.wants(Channel::Clean) {
+            let rgb: Vec<u8> = clean.rgb.iter().flatten().copied().collect();
+            files.push((
+                self.path(&frame_file("clean", index, "png")),
+                images::encode_rgb_png(&rgb, w, h)?,
+            ));
+        }
+        if self.wants(Channel::Depth) {
+            let bytes = match self.scenario.output.depth_format {
+                DepthFormat::Exr => images::encode_depth_exr(&clean.depth_mm, w, h)?,
+                DepthFormat::Png16 => images::encode_depth_png16(&clean.depth_mm, w, h)?,
+            };
+            let ext = match self.scenario.output.depth_format {
+                DepthFormat::Exr => "exr",
+                DepthFormat::Png16 => "png",
+            };
+            files.push((self.path(&frame_file("depth", index, ext)), bytes));
+        }
+        if self.wants(Channel::Normals) {
+            let (bytes, ext) = match self.scenario.output.normals_format {
+                NormalsFormat::Exr => (images::encode_normals_exr(&clean.normals_camera, w, h)?, "exr"),
+                NormalsFormat::Png => (images::encode_normals_png(&clean.normals_camera, w, h)?, "png"),
+            };
+            files.push((self.path(&frame_file("normals", index, ext)), bytes));
+        }
+        if self.wants(Channel::Ids) {
+            files.push((
+                self.path(&frame_file("ids", index, "png")),
+                images::encode_gray16_png("branch_ids", &clean.branch_ids, w, h)?,
+            ));
+        }
+        if self.wants(Channel::Masks) {
+            files.push((
+                self.path(&frame_file("masks", index, "png")),
+                images::encode_gray16_png("masks", &degraded.mask, w, h)?,
+            ));
+        }
+        Ok((files, record))
+    }
+}
+
+fn record_path(partial: &Path, patient: usize, index: usize) -> PathBuf {
+    partial
+        .join("records")
+        .join(format!("{patient:03}"))
+        .join(format!("{index:06}.json"))
+}
+
+/// Files and folders a dataset consists of at its top level: what `force` may remove.
+fn is_dataset_entry(name: &str) -> bool {
+    name == MANIFEST
+        || name == PARTIAL_DIR
+        || FRAME_DIRS.contains(&name)
+        || matches!(
+            name,
+            "airway.glb" | "airway.json" | "airway.ply" | "camera.json" | "poses.tum" | "frames.jsonl"
+        )
+        || name.starts_with("patient_")
+}
+
+/// Decides what to do with the output folder before anything is written: start fresh, resume,
+/// or refuse. Returns whether the job resumes.
+fn prepare_output(dir: &Path, job: &Job, options: &GenerateOptions) -> Result<bool, GenerateError> {
+    if dir.is_file() {
+        return Err(GenerateError::Output {
+            reason: "--out must be a folder, but a file is there".to_owned(),
+            path: dir.to_path_buf(),
+        });
+    }
+    let entries: Vec<String> = match fs::read_dir(dir) {
+        Ok(read) => read
+            .filter_map(Result::ok)
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .collect(),
+        Err(_) => Vec::new(),
+    };
+    if entries.is_empty() {
+        return Ok(false);
+    }
+    let partial = dir.join(PARTIAL_DIR);
+    if options.resume {
+        let job_path = partial.join("job.json");
+        let Ok(text) = fs::read_to_string(&job_path) else {
+            return Err(GenerateError::Output {
+                reason: if dir.join(MANIFEST).exists() {
+                    "--resume: this dataset is already complete (pass --force to make it anew)"
+                        .to_owned()
+                } else {
+                    "--resume: no interrupted bronchosim job in this folder".to_owned()
+                },
+                path: dir.to_path_buf(),
+            });
+        };
+        let old: Job = serde_json::from_str(&text).map_err(|e| GenerateError::Output {
+            reason: format!("--resume: the job file is unreadable ({e})"),
+            path: job_path.clone(),
+        })?;
+        if old != *job {
+            return Err(GenerateError::Output {
+                reason: "--resume: the interrupted job in this folder has another scenario, shard, \
+                         backend or bronchosim version (pass --force to start over)"
+                    .to_owned(),
+                path: dir.to_path_buf(),
+            });
+        }
+        return Ok(true);
+    }
+    if !options.force {
+        let hint = if partial.exists() {
+            "output folder holds an interrupted job: pass --resume to finish it or --force to start over"
+        } else {
+            "output folder is not empty (pass --force to replace its dataset files)"
+        };
+        return Err(GenerateError::Output {
+            reason: hint.to_owned(),
+            path: dir.to_path_buf(),
+        });
+    }
+    for name in entries.iter().filter(|n| is_dataset_entry(n)) {
+        let path = dir.join(name);
+        let removed = if path.is_dir() {
+            fs::remove_dir_all(&path)
+        } else {
+            fs::remove_file(&path)
+        };
+        removed.map_err(|source| DatasetError::Io {
+            action: "remove",
+            source,
+            path: path.clone(),
+        })?;
+    }
+    Ok(false)
+}
+
+/// Runs a generation job: writes the scenario's dataset (this shard of it) into `out_dir`
+/// (or `[output] subdir` inside it). Bad input (scenario, airway folder, route, a non-empty
+/// folder without `force`/`resume`) is reported before anything is written.
+pub fn generate(
+    scenario: &Scenario,
+    out_dir: &Path,
+    options: &GenerateOptions,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<GenerateSummary, GenerateError> {
+    scenario.validate()?;
+    let dataset_dir = scenario
+        .output
+        .dataset_dir(out_dir)
+        .map_err(|reason| GenerateError::Output {
+            reason,
+            path: out_dir.to_path_buf(),
+        })?;
+    let scenario_json = serde_json::to_value(scenario).map_err(|e| {
+        GenerateError::Render(format!("the scenario cannot be written as JSON: {e}"))
+    })?;
+    let asked = options.backend.unwrap_or(scenario.render.backend);
+    let job = Job {
+        schema: DATASET_SCHEMA,
+        bronchosim_version: env!("CARGO_PKG_VERSION").to_owned(),
+        scenario: scenario_json.clone(),
+        shard: options.shard,
+        backend: asked,
+    };
+    let patients = scenario.scenario.patients;
+    let owned_patients: Vec<usize> = (0..patients as usize)
+        .filter(|&p| patients == 1 || options.shard.owns(p))
+        .collect();
+
+    // Build the first patient before touching the folder, so that a route this airway lacks is
+    // reported with nothing written.
+    let mut first = match owned_patients.first() {
+        Some(&p) => {
+            progress(Progress::Preparing { patient: p });
+            Some(PatientWorld::build(scenario, p, &options.scenario_dir)?)
+        }
+        None => None,
+    };
+    let resuming = prepare_output(&dataset_dir, &job, options)?;
+    let partial = dataset_dir.join(PARTIAL_DIR);
+    if !resuming {
+        let text = serde_json::to_string_pretty(&job).unwrap_or_default() + "\n";
+        write_atomic(&partial.join("job.json"), text.as_bytes())?;
+    }
+
+    let thresholds = DegradedThresholds::default();
+    let mut frames_per_patient: Vec<Option<usize>> = vec![None; patients as usize];
+    let mut total_frames = 0;
+    let mut resumed = 0;
+    let mut degraded = 0;
+    let mut used_backend = asked;
+    let mut fallback = None;
+    let done = AtomicUsize::new(0);
+    for &p in &owned_patients {
+        let world = match first.take() {
+            Some(w) => w,
+            None => {
+                progress(Progress::Preparing { patient: p });
+                PatientWorld::build(scenario, p, &options.scenario_dir)?
+            }
+        };
+        let prefix = if patients > 1 {
+            format!("{}/", patient_dir(p))
+        } else {
+            String::new()
+        };
+        let frame_count = world.flight.frame_count();
+        frames_per_patient[p] = Some(frame_count);
+        let frames = owned_frames(
+            frame_count,
+            patients,
+            p,
+            options.shard,
+            scenario.output.shard_chunk_frames,
+        );
+        total_frames += frames.len();
+        write_shared_files(scenario, &world, &dataset_dir, &prefix)?;
+
+        let todo: Vec<usize> = frames
+            .iter()
+            .copied()
+            .filter(|&i| !record_path(&partial, p, i).exists())
+            .collect();
+        let skipped = frames.len() - todo.len();
+        resumed += skipped;
+        done.fetch_add(skipped, Ordering::Relaxed);
+        let (renderer, backend, why) = Renderer::new(asked, &world)?;
+        used_backend = backend;
+        if why.is_some() {
+            fallback = why;
+        }
+        let writer = FrameWriter {
+            scenario,
+            prefix: prefix.clone(),
+            thresholds: thresholds.clone(),
+        };
+        let total_now = total_frames;
+        todo.par_iter().try_for_each(|&i| -> Result<(), GenerateError> {
+            let (files, record) = writer.frame(&world, &renderer, i)?;
+            for (rel, bytes) in &files {
+                write_atomic(&dataset_dir.join(rel), bytes)?;
+            }
+            write_atomic(&record_path(&partial, p, i), record.to_line().as_bytes())?;
+            let n = done.fetch_add(1, Ordering::Relaxed) + 1;
+            progress(Progress::Frames {
+                done: n,
+                total: total_now.max(n),
+            });
+            Ok(())
+        })?;
+
+        // frames.jsonl: this shard's lines, in frame order, from the records.
+        let mut lines = String::new();
+        for &i in &frames {
+            let path = record_path(&partial, p, i);
+            let line = fs::read_to_string(&path).map_err(|source| DatasetError::Io {
+                action: "read",
+                source,
+                path: path.clone(),
+            })?;
+            let record: FrameRecord =
+                serde_json::from_str(&line).map_err(|e| DatasetError::Corrupt {
+                    what: format!("unreadable frame record ({e})"),
+                    path: path.clone(),
+                })?;
+            degraded += usize::from(record.degraded);
+            lines.push_str(&line);
+        }
+        if scenario.output.files.contains(&OutputFile::Frames) {
+            write_atomic(&dataset_dir.join(format!("{prefix}frames.jsonl")), lines.as_bytes())?;
+        }
+    }
+
+    progress(Progress::Finishing);
+    let manifest = Manifest {
+        schema: DATASET_SCHEMA,
+        bronchosim_version: env!("CARGO_PKG_VERSION").to_owned(),
+        scenario: scenario_json,
+        seeds: Seeds {
+            scenario: scenario.scenario.seed,
+            patients: (0..patients as usize)
+                .map(|p| patient_seed(scenario.scenario.seed, patients, p))
+                .collect(),
+        },
+        shard: (!options.shard.is_whole()).then_some(options.shard),
+        frames: frames_per_patient,
+        conventions: Conventions::current(&mask_bits()),
+        files: dataset::list_files(&dataset_dir)?,
+    };
+    manifest.save(&dataset_dir)?;
+    fs::remove_dir_all(&partial).map_err(|source| DatasetError::Io {
+        action: "remove",
+        source,
+        path: partial.clone(),
+    })?;
+    Ok(GenerateSummary {
+        dataset_dir,
+        frames: total_frames,
+        resumed_frames: resumed,
+        degraded_frames: degraded,
+        backend: used_backend,
+        fallback,
+        manifest,
+    })
+}
+
+/// `(name, bit)` of every artifact class, for the manifest's conventions.
+pub fn mask_bits() -> Vec<(&'static str, u16)> {
+    ArtifactKind::ALL
+        .iter()
+        .map(|k| (k.as_str(), k.mask_bit()))
+        .collect()
+}
+
+/// The per-patient files every shard writes in full: airway, camera, poses.
+fn write_shared_files(
+    scenario: &Scenario,
+    world: &PatientWorld,
+    dataset_dir: &Path,
+    prefix: &str,
+) -> Result<(), GenerateError> {
+    let files: BTreeSet<OutputFile> = scenario.output.files.iter().copied().collect();
+    let dir = dataset_dir.join(prefix.trim_end_matches('/'));
+    fs::create_dir_all(&dir).map_err(|source| DatasetError::Io {
+        action: "create folder",
+        source,
+        path: dir.clone(),
+    })?;
+    let airway_files = [
+        (OutputFile::AirwayGlb, "airway.glb"),
+        (OutputFile::AirwayJson, "airway.json"),
+        (OutputFile::AirwayPly, "airway.ply"),
+    ];
+    let wanted_airway = airway_files.iter().any(|(f, _)| files.contains(f));
+    let missing_airway = airway_files
+        .iter()
+        .any(|(f, name)| files.contains(f) && !dir.join(name).exists());
+    if wanted_airway && missing_airway {
+        // `Airway::save` writes all three files (atomically); drop the ones not asked for.
+        let tmp = dataset_dir.join(PARTIAL_DIR).join(format!("airway-{}", prefix.trim_end_matches('/')));
+        world.airway.save(&tmp)?;
+        for (file, name) in airway_files {
+            let from = tmp.join(name);
+            if files.contains(&file) {
+                fs::rename(&from, dir.join(name)).map_err(|source| DatasetError::Io {
+                    action: "rename",
+                    source,
+                    path: from.clone(),
+                })?;
+            }
+        }
+        let _ = fs::remove_dir_all(&tmp);
+    }
+    if files.contains(&OutputFile::Camera) {
+        write_atomic(&dir.join("camera.json"), (world.camera.to_json_string() + "\n").as_bytes())?;
+    }
+    if files.contains(&OutputFile::Poses) {
+        let trajectory: Vec<StampedPose> = (0..world.flight.frame_count())
+            .map(|i| {
+                let t_s = world.flight.frame_time_s(i);
+                StampedPose {
+                    t_s,
+                    pose: world.flight.sample(t_s).world_from_camera,
+                }
+            })
+            .collect();
+        write_atomic(&dir.join("poses.tum"), to_tum(&trajectory).as_bytes())?;
+    }
+    Ok(())
+}
