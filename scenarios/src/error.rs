@@ -146,17 +146,6 @@ pub enum ScenarioError {
         /// Where.
         at: Location,
     },
-    /// A section that a later schema version adds (`[cues]`, `[tracker]`, `[expect]`).
-    #[error(
-        "section `[{section}]` is not supported yet in schema 1: allowed sections schema, \
-         scenario, airway, camera, flight, artifacts, render, output, at {at}"
-    )]
-    Unsupported {
-        /// The section's name.
-        section: String,
-        /// Where.
-        at: Location,
-    },
     /// A field is unknown, missing, mistyped, out of range, in conflict or unsafe.
     #[error("{problem}, at {at}")]
     Field {
@@ -188,7 +177,6 @@ impl ScenarioError {
             ScenarioError::Syntax { at, .. }
             | ScenarioError::MissingSchema { at, .. }
             | ScenarioError::FutureSchema { at, .. }
-            | ScenarioError::Unsupported { at, .. }
             | ScenarioError::Field { at, .. } => Some(at),
             ScenarioError::Io { .. }
             | ScenarioError::Serialize { .. }
@@ -203,7 +191,6 @@ impl ScenarioError {
             ScenarioError::MissingSchema { .. } | ScenarioError::FutureSchema { .. } => {
                 Some("schema")
             }
-            ScenarioError::Unsupported { section, .. } => Some(section),
             ScenarioError::Field { problem, .. } => Some(problem.field()),
             ScenarioError::Io { .. }
             | ScenarioError::Serialize { .. }

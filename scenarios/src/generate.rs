@@ -13,35 +13,21 @@
 use std::collections::BTreeSet;
 use std::fs;
 use std::path::{Path, PathBuf};
-#[cfg(feature = "gpu")]
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use bronchosim::airway::{Airway, AirwayError};
-use bronchosim::anatomy::{BranchId, grow};
-use bronchosim::artifacts::{
-    self, ArtifactError, ArtifactInput, ArtifactKind, ArtifactSchedule, DegradedThresholds,
-};
-use bronchosim::camera::Camera;
+use bronchosim::artifacts::{ArtifactKind, DegradedThresholds};
 use bronchosim::dataset::{
     self, Conventions, DATASET_SCHEMA, DatasetError, FRAME_DIRS, FrameRecord, LandmarkRecord,
     MANIFEST, Manifest, PARTIAL_DIR, Seeds, Shard, frame_file, patient_dir, write_atomic,
 };
-use bronchosim::flight::{self, Flight, FlightError};
 use bronchosim::images::{self, ImageError};
-use bronchosim::labels::{LandmarkSet, frame_labels};
-use bronchosim::mesh::{self, MeshParams};
-use bronchosim::pose::{Pose, StampedPose, to_tum};
-use bronchosim::render::{
-    Appearance, Channels, CpuRenderer, Frame, MucosaTexture, RenderError, Scene, TextureParams,
-};
-use bronchosim::seed::stable_hash;
+use bronchosim::pose::{StampedPose, to_tum};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::airway::AirwaySource;
 use crate::output::{DepthFormat, NormalsFormat, OutputFile};
 use crate::render::{Backend, Channel};
+use crate::simulate::{PatientWorld, Renderer, SimulateError, patient_seed, simulate_frame};
 use crate::{Problem, Scenario};
 
 /// How to run a generation job besides what the scenario says.
@@ -124,18 +110,9 @@ pub enum GenerateError {
         /// The folder.
         path: PathBuf,
     },
-    /// The airway could not be loaded or built.
-    #[error("airway: {0}")]
-    Airway(#[from] AirwayError),
-    /// The flight does not fit this airway (a route name it lacks, names out of order).
-    #[error("flight: {0}")]
-    Flight(#[from] FlightError),
-    /// The artifact timeline is not allowed.
-    #[error("artifacts: {0}")]
-    Artifacts(#[from] ArtifactError),
-    /// The renderer failed.
-    #[error("render: {0}")]
-    Render(String),
+    /// The world could not be built or a frame not simulated.
+    #[error("{0}")]
+    Simulate(#[from] SimulateError),
     /// An image could not be encoded.
     #[error("image: {0}")]
     Image(#[from] ImageError),
@@ -148,128 +125,10 @@ impl GenerateError {
     /// Whether the error is the user's input (scenario, airway folder, flags): exit code 2.
     pub fn is_bad_input(&self) -> bool {
         match self {
-            GenerateError::Scenario(_)
-            | GenerateError::Output { .. }
-            | GenerateError::Flight(_)
-            | GenerateError::Artifacts(_) => true,
-            GenerateError::Airway(e) => !matches!(e, AirwayError::Io { .. }),
-            _ => false,
+            GenerateError::Scenario(_) | GenerateError::Output { .. } => true,
+            GenerateError::Simulate(e) => e.is_bad_input(),
+            GenerateError::Image(_) | GenerateError::Dataset(_) => false,
         }
-    }
-}
-
-impl From<RenderError> for GenerateError {
-    fn from(e: RenderError) -> Self {
-        GenerateError::Render(e.to_string())
-    }
-}
-
-/// The seed of patient `patient` of a scenario: the scenario seed itself for a one-patient
-/// scenario, so that a patient's dataset does not depend on how many were asked for otherwise.
-pub fn patient_seed(scenario_seed: u64, patients: u32, patient: usize) -> u64 {
-    if patients == 1 {
-        scenario_seed
-    } else {
-        stable_hash(scenario_seed, "scenario.patient", patient as u64)
-    }
-}
-
-/// Everything about one patient that every frame needs.
-pub struct PatientWorld {
-    /// The patient's seed.
-    pub seed: u64,
-    /// The airway.
-    pub airway: Airway,
-    /// The render scene over its mesh.
-    pub scene: Scene,
-    /// The camera.
-    pub camera: Camera,
-    /// The planned flight.
-    pub flight: Flight,
-    /// The resolved artifact timeline.
-    pub schedule: ArtifactSchedule,
-    /// Landmarks of the named branches (the paper's landmarks).
-    pub landmarks: LandmarkSet,
-    /// Landmarks of every branch (for the visible-branch set).
-    pub all_branches: LandmarkSet,
-}
-
-impl PatientWorld {
-    /// Builds patient `patient` of `scenario`: airway (grown from the patient seed, or loaded),
-    /// scene, flight, artifact timeline.
-    pub fn build(
-        scenario: &Scenario,
-        patient: usize,
-        scenario_dir: &Path,
-    ) -> Result<PatientWorld, GenerateError> {
-        let seed = patient_seed(scenario.scenario.seed, scenario.scenario.patients, patient);
-        let camera = scenario.camera()?;
-        let airway = match scenario.airway_source()? {
-            AirwaySource::Grow(params) => {
-                let tree = grow(&params, seed).map_err(|e| {
-                    GenerateError::Scenario(Problem::OutOfRange {
-                        field: "airway".to_owned(),
-                        value: "these tree parameters".to_owned(),
-                        allowed: e.to_string(),
-                    })
-                })?;
-                let mesh = mesh::build(&tree, &MeshParams::default()).map_err(|e| {
-                    GenerateError::Render(format!("meshing the airway failed: {e}"))
-                })?;
-                Airway::new(tree, mesh)?
-            }
-            AirwaySource::Folder(path) => {
-                let dir = if path.is_absolute() {
-                    path
-                } else {
-                    scenario_dir.join(path)
-                };
-                Airway::load(&dir)?
-            }
-        };
-        let texture = MucosaTexture::bake(seed, &TextureParams::default())?;
-        let scene = Scene::new(airway.mesh().clone(), Appearance::default(), texture)?
-            .with_cartilage_from_tree(airway.tree());
-        let flight = flight::plan(&airway, &scenario.flight, camera.fps, seed)?;
-        let schedule = ArtifactSchedule::new(&scenario.artifacts, flight.duration_s(), seed)?;
-        let landmarks = LandmarkSet::new(airway.tree());
-        let all_branches = LandmarkSet::all_branches(airway.tree());
-        Ok(PatientWorld {
-            seed,
-            airway,
-            scene,
-            camera,
-            flight,
-            schedule,
-            landmarks,
-            all_branches,
-        })
-    }
-
-    fn branch_name(&self, id: BranchId) -> Option<String> {
-        self.airway
-            .tree()
-            .branches
-            .get(id as usize)
-            .and_then(|b| b.name.clone())
-    }
-
-    /// The exposure's sub-frame poses for frame `index` (empty for a sharp frame): `subframes`
-    /// poses evenly spread over the shutter time, centred on the frame time.
-    fn subframe_poses(&self, index: usize, base_shutter_s: f64, subframes: u32) -> Vec<Pose> {
-        let t = self.flight.frame_time_s(index);
-        let shutter = self
-            .schedule
-            .shutter_s(t, base_shutter_s, self.flight.fps());
-        if shutter <= 0.0 || subframes < 2 {
-            return Vec::new();
-        }
-        (0..subframes)
-            .map(|k| {
-                let f = f64::from(k) / f64::from(subframes - 1) - 0.5;
-                self.flight.sample(t + f * shutter).world_from_camera
-            })
-            .collect()
     }
 }
 
@@ -298,72 +157,6 @@ struct Job {
     backend: Backend,
 }
 
-/// Renders frames: the CPU reference ray caster, or the wgpu renderer behind a lock.
-enum Renderer {
-    Cpu(CpuRenderer),
-    #[cfg(feature = "gpu")]
-    Gpu(Mutex<bronchosim::gpu::GpuRenderer>),
-}
-
-impl Renderer {
-    fn new(
-        backend: Backend,
-        world: &PatientWorld,
-    ) -> Result<(Renderer, Backend, Option<String>), GenerateError> {
-        if backend == Backend::Gpu {
-            #[cfg(feature = "gpu")]
-            {
-                use bronchosim::gpu::{GpuContext, GpuRenderer, GpuScene};
-                let gpu = GpuContext::new().and_then(|ctx| {
-                    let scene = GpuScene::new(&ctx, &world.scene)?;
-                    GpuRenderer::new(&ctx, &scene, &world.camera)
-                });
-                match gpu {
-                    Ok(r) => return Ok((Renderer::Gpu(Mutex::new(r)), Backend::Gpu, None)),
-                    Err(e) => {
-                        let cpu = CpuRenderer::new(&world.camera)?;
-                        return Ok((Renderer::Cpu(cpu), Backend::Cpu, Some(e.to_string())));
-                    }
-                }
-            }
-            #[cfg(not(feature = "gpu"))]
-            {
-                let cpu = CpuRenderer::new(&world.camera)?;
-                return Ok((
-                    Renderer::Cpu(cpu),
-                    Backend::Cpu,
-                    Some("this build has no `gpu` feature".to_owned()),
-                ));
-            }
-        }
-        Ok((Renderer::Cpu(CpuRenderer::new(&world.camera)?), Backend::Cpu, None))
-    }
-
-    fn render(&self, world: &PatientWorld, poses: &[Pose], channels: Channels) -> Result<Vec<Frame>, GenerateError> {
-        match self {
-            Renderer::Cpu(r) => Ok(poses
-                .iter()
-                .map(|p| r.render(&world.scene, p, channels))
-                .collect()),
-            #[cfg(feature = "gpu")]
-            Renderer::Gpu(r) => {
-                let mut r = r
-                    .lock()
-                    .map_err(|_| GenerateError::Render("the GPU renderer's lock is poisoned".into()))?;
-                r.render_batch(poses, channels)
-                    .map_err(|e| GenerateError::Render(e.to_string()))
-            }
-        }
-    }
-}
-
-/// Colour only, for the sub-frames of an exposure.
-const RGB_ONLY: Channels = Channels {
-    rgb: true,
-    normals: false,
-    branch_ids: false,
-};
-
 /// Per-frame outputs of the scenario, and their encodings.
 struct FrameWriter<'a> {
     scenario: &'a Scenario,
@@ -380,7 +173,7 @@ impl FrameWriter<'_> {
         self.scenario.render.channels.contains(&channel)
     }
 
-    /// Renders, degrades, labels and encodes frame `index`: its files and its record.
+    /// Simulates and encodes frame `index`: its files and its record.
     fn frame(
         &self,
         world: &PatientWorld,
@@ -388,66 +181,24 @@ impl FrameWriter<'_> {
         index: usize,
     ) -> Result<(Vec<(String, Vec<u8>)>, FrameRecord), GenerateError> {
         let render = &self.scenario.render;
-        let t = world.flight.frame_time_s(index);
-        let sample = world.flight.sample(t);
-        let pose = sample.world_from_camera;
-        let subposes = world.subframe_poses(index, render.shutter_s, render.subframes);
-        let mut poses = Vec::with_capacity(1 + subposes.len());
-        poses.push(pose);
-        let clean = renderer
-            .render(world, &poses, Channels::ALL)?
-            .pop()
-            .ok_or_else(|| GenerateError::Render("no frame rendered".to_owned()))?;
-        let (blurred, blur_px) = if subposes.is_empty() {
-            (None, 0.0)
-        } else {
-            let subs = renderer.render(world, &subposes, RGB_ONLY)?;
-            let flat: Vec<Vec<u8>> = subs
-                .iter()
-                .map(|f| f.rgb.iter().flatten().copied().collect())
-                .collect();
-            let views: Vec<&[u8]> = flat.iter().map(Vec::as_slice).collect();
-            let acc = artifacts::accumulate_subframes(&views, clean.width, clean.height);
-            let blur = artifacts::blur_length_px(
-                &world.camera,
-                &clean.depth_mm,
-                &subposes[0],
-                &subposes[subposes.len() - 1],
-            );
-            (Some(acc), blur)
-        };
-        let active = world.schedule.active_at(t);
-        let input = ArtifactInput {
-            camera: &world.camera,
-            frame_index: index as u64,
-            t_s: t,
-            seed: world.seed,
-            clean: &clean,
-            blurred_rgb: blurred.as_deref(),
-            blur_px,
-            wall_contact: sample.wall_contact,
-        };
-        let degraded = artifacts::apply(&input, &active);
-        let is_degraded = artifacts::is_degraded(&degraded.mask, blur_px, &self.thresholds);
-
-        let labels = frame_labels(
-            world.airway.tree(),
-            &world.landmarks,
-            &world.all_branches,
-            &world.camera,
-            &world.scene.bvh,
-            &pose,
-            Some(sample.branch),
-        );
+        let sim = simulate_frame(
+            world,
+            renderer,
+            index,
+            render.shutter_s,
+            render.subframes,
+            &self.thresholds,
+        )?;
         let record = FrameRecord {
             index,
-            t,
-            branch: world.branch_name(sample.branch),
-            degraded: is_degraded,
-            artifacts: degraded.kinds.iter().map(|k| k.as_str().to_owned()).collect(),
-            blur_px,
-            wall_contact: sample.wall_contact,
-            landmarks: labels
+            t: sim.sample.t_s,
+            branch: world.branch_name(sim.sample.branch),
+            degraded: sim.degraded,
+            artifacts: sim.kinds.iter().map(|k| k.as_str().to_owned()).collect(),
+            blur_px: sim.blur_px,
+            wall_contact: sim.sample.wall_contact,
+            landmarks: sim
+                .labels
                 .landmarks
                 .iter()
                 .map(|l| LandmarkRecord {
@@ -458,13 +209,15 @@ impl FrameWriter<'_> {
                 })
                 .collect(),
         };
-
+        let clean = &sim.clean;
+        let degraded_rgb = &sim.rgb;
+        let mask = &sim.mask;
         let (w, h) = (clean.width, clean.height);
         let mut files = Vec::new();
         if self.wants(Channel::Rgb) {
             files.push((
                 self.path(&frame_file("rgb", index, "png")),
-                images::encode_rgb_png(&degraded.rgb, w, h)?,
+                images::encode_rgb_png(degraded_rgb, w, h)?,
             ));
         }
         if self.wants(Channel::Clean) {
@@ -501,7 +254,7 @@ impl FrameWriter<'_> {
         if self.wants(Channel::Masks) {
             files.push((
                 self.path(&frame_file("masks", index, "png")),
-                images::encode_gray16_png("masks", &degraded.mask, w, h)?,
+                images::encode_gray16_png("masks", mask, w, h)?,
             ));
         }
         Ok((files, record))
@@ -618,8 +371,9 @@ pub fn generate(
             reason,
             path: out_dir.to_path_buf(),
         })?;
-    let scenario_json = serde_json::to_value(scenario).map_err(|e| {
-        GenerateError::Render(format!("the scenario cannot be written as JSON: {e}"))
+    let scenario_json = serde_json::to_value(scenario).map_err(|e| Problem::WrongType {
+        field: "scenario".to_owned(),
+        message: format!("the resolved scenario cannot be written as JSON ({e})"),
     })?;
     let asked = options.backend.unwrap_or(scenario.render.backend);
     let job = Job {

@@ -35,11 +35,14 @@
 pub mod airway;
 pub mod camera;
 mod error;
+pub mod expect;
 pub mod generate;
 pub mod library;
 pub mod output;
 pub mod render;
+pub mod run;
 mod schema;
+pub mod simulate;
 mod spans;
 
 pub use error::{Location, Problem, ScenarioError};

@@ -21,17 +21,17 @@ use toml::de::{DeTable, DeValue};
 
 use crate::airway::{AirwaySource, AirwaySpec};
 use crate::camera::{CameraSpec, scale};
+use bronchosim_tracker::TrackerParams;
+use bronchosim_tracker::cues::PerturbedCueParams;
+
 use crate::error::{Location, Problem, ScenarioError};
+use crate::expect::ExpectSpec;
 use crate::output::OutputSpec;
 use crate::render::RenderSpec;
 use crate::spans::{Part, SpanIndex, line_column};
 
 /// The schema version this build reads and writes.
 pub const SCHEMA_VERSION: u32 = 1;
-
-/// Sections that later schema versions add (the tracker issue's cues, tracker and
-/// expectations); schema 1 rejects them rather than ignoring them.
-const LATER_SECTIONS: [&str; 3] = ["cues", "tracker", "expect"];
 
 /// Largest scenario file, bytes: far above any real one, small enough that a wrong file (a
 /// dataset, a video) is refused at once.
@@ -89,6 +89,19 @@ pub struct Scenario {
     /// What is written where inside the output folder.
     #[serde(default)]
     pub output: OutputSpec,
+    /// The ground-truth-perturbed cue models of a closed-loop run (`bronchosim run`).
+    #[serde(default)]
+    pub cues: PerturbedCueParams,
+    /// The tracker's weights, threshold and switches (`bronchosim run`).
+    #[serde(default)]
+    pub tracker: TrackerParams,
+    /// Pass/fail bounds on a closed-loop run's metrics; a miss makes `bronchosim run` exit 1.
+    #[serde(default, skip_serializing_if = "is_default_expect")]
+    pub expect: ExpectSpec,
+}
+
+fn is_default_expect(e: &ExpectSpec) -> bool {
+    *e == ExpectSpec::default()
 }
 
 /// Reads and checks the scenario file at `path`.
@@ -216,14 +229,6 @@ impl Context<'_> {
                     value: self.text.get(schema.span()).unwrap_or("?").to_owned(),
                     allowed: SCHEMA_VERSION.to_string(),
                 }));
-            }
-        }
-        for section in LATER_SECTIONS {
-            if let Some((key, _)) = root.get_key_value(section) {
-                return Err(ScenarioError::Unsupported {
-                    section: section.to_owned(),
-                    at: self.location(key.span().start),
-                });
             }
         }
         if let Some(DeValue::Table(airway)) = root.get("airway").map(Spanned::get_ref) {
@@ -447,6 +452,23 @@ impl Scenario {
             event.validate().map_err(|e| artifact_problem(i, e))?;
         }
         self.output.validate()?;
+        self.cues.validate().map_err(|e| match e {
+            bronchosim_tracker::cues::CueParamError::Invalid {
+                field,
+                value,
+                allowed,
+            } => Problem::OutOfRange {
+                field: format!("cues.{field}"),
+                value,
+                allowed,
+            },
+        })?;
+        self.tracker.validate().map_err(|e| Problem::OutOfRange {
+            field: format!("tracker.{}", e.field),
+            value: e.value,
+            allowed: e.allowed.to_owned(),
+        })?;
+        self.expect.validate()?;
 
         let frame_s = 1.0 / camera.fps;
         if self.render.shutter_s > frame_s {
@@ -651,16 +673,26 @@ duration_s = 4.0
     }
 
     #[test]
-    fn later_sections_are_not_supported_yet() {
+    fn tracker_sections_read_and_their_errors_are_located() {
+        let s = parse(&format!(
+            "{BASE}\n[tracker]\ntau = 0.5\nuse_depth = false\n\n[expect]\nsr5_min = 0.9\n"
+        ))
+        .expect("tracker and expect sections");
+        assert_eq!(s.tracker.tau, 0.5);
+        assert!(!s.tracker.use_depth);
+        assert_eq!(s.expect.sr5_min, Some(0.9));
         for section in ["cues", "tracker", "expect"] {
-            let err = fails(&format!("{BASE}\n[{section}]\nx = 1\n"));
-            assert!(matches!(err, ScenarioError::Unsupported { .. }), "{err}");
-            assert_at(&err, section, 12, 2);
+            let err = fails(&format!("{BASE}\n[{section}]\nnot_a_key = 1\n"));
             assert!(
-                err.to_string().contains("not supported yet in schema 1"),
-                "{err}"
+                problem(&err).to_string().contains("not_a_key"),
+                "{section}: {err}"
             );
+            assert_at(&err, &format!("{section}.not_a_key"), 13, 1);
         }
+        let err = fails(&format!("{BASE}\n[expect]\nsr5_min = 1.5\n"));
+        assert_at(&err, "expect.sr5_min", 13, 11);
+        let err = fails(&format!("{BASE}\n[tracker]\ntau = -1.0\n"));
+        assert_at(&err, "tracker.tau", 13, 7);
     }
 
     #[test]

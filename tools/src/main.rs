@@ -53,6 +53,12 @@ enum Command {
     ///
     /// Example: bronchosim contact-sheet out/quickstart
     ContactSheet(commands::contact_sheet::ContactSheetArgs),
+    /// Fly a scenario closed loop: render, make cues, track with PANSv2, score against the
+    /// truth. Writes gt.tum, est.tum (evo reads both), errors.csv and metrics.json; exits 1
+    /// when the scenario's [expect] bounds are missed.
+    ///
+    /// Example: bronchosim run --out out/run
+    Run(commands::run::RunArgs),
 }
 
 fn main() -> ExitCode {
@@ -71,6 +77,7 @@ fn main() -> ExitCode {
         Command::Generate(args) => commands::generate::run(&args),
         Command::Merge(args) => commands::merge::run(&args),
         Command::ContactSheet(args) => commands::contact_sheet::run(&args),
+        Command::Run(args) => commands::run::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -6,4 +6,5 @@ pub mod generate;
 pub mod grow;
 pub mod merge;
 pub mod render;
+pub mod run;
 pub mod scenario_arg;

@@ -1,0 +1,509 @@
+//! The closed-loop run: fly a scenario, render, make cues, track, compare with the truth.
+//!
+//! Each frame the flight gives the true pose, the simulator renders the frame and its labels,
+//! the cue source turns them into what a network would output, and the tracker estimates the
+//! pose from the cues and the airway alone (it gets the true pose of the first frame only, as
+//! the paper initialises once at the trachea). Frames are simulated in parallel in small
+//! batches and tracked in order, so results do not depend on the thread count.
+//!
+//! Outputs (DESIGN.md): `gt.tum` and `est.tum` (evo reads both: `evo_ape tum gt.tum est.tum`),
+//! `errors.csv` (one row per frame), `metrics.json` and the resolved `scenario.toml`.
+
+use std::collections::VecDeque;
+use std::fmt::Write as _;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use bronchosim::artifacts::DegradedThresholds;
+use bronchosim::dataset::{DatasetError, write_atomic};
+use bronchosim::pose::{StampedPose, to_tum};
+use bronchosim_tracker::cues::{
+    CueInput, CueQuality, CueSource, CueTruth, PerturbedCues, RgbFrame,
+};
+use bronchosim_tracker::metrics::{FrameFlags, RunMetrics, frame_errors};
+use bronchosim_tracker::{Tracker, TrackerMap};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::expect::{Miss, Observed};
+use crate::render::Backend;
+use crate::simulate::{PatientWorld, Renderer, SimFrame, SimulateError, simulate_frame};
+use crate::{Problem, Scenario};
+
+/// Switches that turn the scenario's tracker into an ablation, as the command line gives them.
+#[derive(Clone, Debug, Default)]
+pub struct RunOptions {
+    /// Leave the depth term out.
+    pub no_depth: bool,
+    /// Leave the landmark term out.
+    pub no_landmarks: bool,
+    /// Leave the centerline term out.
+    pub no_centerline: bool,
+    /// Never re-initialise.
+    pub no_reinit: bool,
+    /// Replace the files of a non-empty output folder.
+    pub force: bool,
+    /// Folder that relative paths in the scenario (`airway.path`) are relative to.
+    pub scenario_dir: PathBuf,
+}
+
+/// How far a run is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RunProgress {
+    /// Building the airway, flight and tracker map.
+    Preparing,
+    /// Frames tracked.
+    Frames {
+        /// Frames done.
+        done: usize,
+        /// Frames in the flight.
+        total: usize,
+    },
+}
+
+/// Why a closed-loop run failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The scenario is not allowed.
+    #[error("scenario: {0}")]
+    Scenario(#[from] Problem),
+    /// The output folder is not empty and `force` was not given.
+    #[error("{reason}: {path}")]
+    Output {
+        /// What is there and which flag to pass.
+        reason: String,
+        /// The folder.
+        path: PathBuf,
+    },
+    /// The world could not be built or a frame not simulated.
+    #[error("{0}")]
+    Simulate(#[from] SimulateError),
+    /// The tracker or the cue source could not be set up.
+    #[error("tracker: {0}")]
+    Tracker(String),
+    /// Metrics could not be computed.
+    #[error("metrics: {0}")]
+    Metrics(String),
+    /// Writing the outputs failed.
+    #[error("{0}")]
+    Dataset(#[from] DatasetError),
+}
+
+impl RunError {
+    /// Whether the error is the user's input: exit code 2.
+    pub fn is_bad_input(&self) -> bool {
+        match self {
+            RunError::Scenario(_) | RunError::Output { .. } => true,
+            RunError::Simulate(e) => e.is_bad_input(),
+            _ => false,
+        }
+    }
+}
+
+/// Median and 95th percentile, milliseconds.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Timing {
+    /// Median.
+    pub median: f64,
+    /// 95th percentile (nearest rank).
+    pub p95: f64,
+}
+
+impl Timing {
+    fn of(values: &[f64]) -> Timing {
+        let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+        v.sort_by(f64::total_cmp);
+        let rank = |q: f64| -> f64 {
+            if v.is_empty() {
+                return 0.0;
+            }
+            let k = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len());
+            v[k - 1]
+        };
+        let median = if v.is_empty() {
+            0.0
+        } else if v.len() % 2 == 1 {
+            v[v.len() / 2]
+        } else {
+            0.5 * (v[v.len() / 2 - 1] + v[v.len() / 2])
+        };
+        Timing {
+            median,
+            p95: rank(0.95),
+        }
+    }
+}
+
+/// Trajectory figures as `metrics.json` writes them (fractions in [0, 1], mm, degrees).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TrajectoryFigures {
+    /// Frames counted.
+    pub frames: usize,
+    /// Mean position error.
+    pub ate_mean_mm: f64,
+    /// Its standard deviation.
+    pub ate_std_mm: f64,
+    /// Its RMSE.
+    pub ate_rmse_mm: f64,
+    /// Share of frames under 5 mm.
+    pub sr5: f64,
+    /// Share of frames under 10 mm.
+    pub sr10: f64,
+    /// Mean orientation error.
+    pub angle_mean_deg: f64,
+}
+
+/// The cue calibration measured on this run's clean frames.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct CueFigures {
+    /// AbsRel of the depth cue after a least-squares scale-and-shift fit.
+    pub depth_absrel: Option<f64>,
+    /// F1 of the landmark detections.
+    pub landmark_f1: Option<f64>,
+    /// Clean frames these were measured on.
+    pub clean_frames: usize,
+}
+
+/// `metrics.json`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct RunReport {
+    /// The scenario's name.
+    pub scenario: String,
+    /// Method: which terms and whether re-initialisation was on.
+    pub method: MethodFigures,
+    /// Frames in the flight.
+    pub frames: usize,
+    /// Mean position error over all frames, mm.
+    pub ate_mean_mm: f64,
+    /// Standard deviation, mm.
+    pub ate_std_mm: f64,
+    /// RMSE, mm.
+    pub ate_rmse_mm: f64,
+    /// SR-5 over all frames.
+    pub sr5: f64,
+    /// SR-10 over all frames.
+    pub sr10: f64,
+    /// Mean orientation error, degrees.
+    pub angle_mean_deg: f64,
+    /// The same over non-degraded frames (`null` when every frame is degraded).
+    pub filtered: Option<TrajectoryFigures>,
+    /// Degraded frames.
+    pub degraded_frames: usize,
+    /// Frames the tracker marked failed (no usable cues, or the cost above τ).
+    pub failed_frames: usize,
+    /// Re-initialisations.
+    pub reinit_count: usize,
+    /// Frames at which it re-initialised.
+    pub reinit_frames: Vec<usize>,
+    /// Frames from the end of each degradation to the first frame back under 5 mm (`null` =
+    /// never recovered).
+    pub recovery_frames: Vec<Option<usize>>,
+    /// Tracking time per frame, cue generation excluded.
+    pub ms_per_frame: Timing,
+    /// Cost evaluations per frame.
+    pub evaluations_per_frame: Timing,
+    /// Cue calibration.
+    pub cue_quality: CueFigures,
+    /// `[expect]` bounds the run missed (empty = passed).
+    pub expect_missed: Vec<Miss>,
+}
+
+/// The method of a run.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct MethodFigures {
+    /// Depth term on.
+    pub depth: bool,
+    /// Landmark term on.
+    pub landmarks: bool,
+    /// Centerline term on.
+    pub centerline: bool,
+    /// Re-initialisation on.
+    pub reinit: bool,
+}
+
+/// A finished run: the report, and whether `[expect]` passed.
+#[derive(Clone, Debug)]
+pub struct RunSummary {
+    /// What `metrics.json` holds.
+    pub report: RunReport,
+    /// The output folder.
+    pub out_dir: PathBuf,
+    /// The renderer used.
+    pub backend: Backend,
+}
+
+/// Frames simulated at once before they are tracked in order: enough to keep every core busy,
+/// few enough to keep memory small.
+const BATCH: usize = 16;
+
+/// Flies `scenario` closed loop and writes its outputs into `out_dir`.
+pub fn run(
+    scenario: &Scenario,
+    out_dir: &Path,
+    options: &RunOptions,
+    progress: &(dyn Fn(RunProgress) + Sync),
+) -> Result<RunSummary, RunError> {
+    scenario.validate()?;
+    let mut params = scenario.tracker.clone();
+    params.use_depth &= !options.no_depth;
+    params.use_landmarks &= !options.no_landmarks;
+    params.use_centerline &= !options.no_centerline;
+    params.reinit &= !options.no_reinit;
+    check_output(out_dir, options.force)?;
+
+    progress(RunProgress::Preparing);
+    let world = PatientWorld::build(scenario, 0, &options.scenario_dir)?;
+    // Tracking renders on the CPU fast path; the frames themselves on the CPU renderer, so
+    // that a run's numbers never depend on the machine having a GPU.
+    let (renderer, backend, _) = Renderer::new(Backend::Cpu, &world)?;
+    let map = TrackerMap::new(&world.airway).map_err(|e| RunError::Tracker(e.to_string()))?;
+    let frames = world.flight.frame_count();
+    let initial = world.flight.sample(world.flight.frame_time_s(0)).world_from_camera;
+    let mut tracker = Tracker::new(&map, &world.camera, &params, initial)
+        .map_err(|e| RunError::Tracker(e.to_string()))?;
+    let mut source = PerturbedCues::new(
+        &scenario.cues,
+        world.camera.width,
+        world.camera.height,
+        bronchosim::seed::stable_hash(world.seed, "run.cues", 0),
+    )
+    .map_err(|e| RunError::Tracker(e.to_string()))?
+    .with_tree(world.airway.tree());
+    let thresholds = DegradedThresholds::default();
+    let (w, h) = (world.camera.width, world.camera.height);
+
+    let mut quality = CueQuality::new();
+    let mut clip: VecDeque<Vec<u8>> = VecDeque::new();
+    let mut gt = Vec::with_capacity(frames);
+    let mut est = Vec::with_capacity(frames);
+    let mut rows = Vec::with_capacity(frames);
+    let mut ms = Vec::with_capacity(frames);
+    let mut evals = Vec::with_capacity(frames);
+    for start in (0..frames).step_by(BATCH) {
+        let end = (start + BATCH).min(frames);
+        let batch: Vec<SimFrame> = (start..end)
+            .into_par_iter()
+            .map(|i| {
+                simulate_frame(
+                    &world,
+                    &renderer,
+                    i,
+                    scenario.render.shutter_s,
+                    scenario.render.subframes,
+                    &thresholds,
+                )
+            })
+            .collect::<Result<_, _>>()?;
+        for sim in batch {
+            let truth = CueTruth {
+                depth_mm: &sim.clean.depth_mm,
+                labels: &sim.labels,
+                artifact_mask: &sim.mask,
+                blur_px: sim.blur_px,
+                degraded: sim.degraded,
+            };
+            clip.push_back(sim.rgb.clone());
+            while clip.len() > source.clip_len().max(1) {
+                clip.pop_front();
+            }
+            let views: Vec<RgbFrame<'_>> = clip
+                .iter()
+                .map(|px| RgbFrame {
+                    width: w,
+                    height: h,
+                    pixels: px,
+                })
+                .collect();
+            let input = CueInput {
+                index: sim.index,
+                t_s: sim.sample.t_s,
+                clip: &views,
+                truth: Some(truth),
+            };
+            let cues = source.cues(&input).ok();
+            if let Some(c) = &cues {
+                quality.add_frame(c, &truth, w, h);
+            }
+            let started = Instant::now();
+            let estimate = tracker.track(cues.as_ref());
+            ms.push(started.elapsed().as_secs_f64() * 1e3);
+            evals.push(estimate.evaluations as f64);
+            let t_s = sim.sample.t_s;
+            gt.push(StampedPose {
+                t_s,
+                pose: sim.sample.world_from_camera,
+            });
+            est.push(StampedPose {
+                t_s,
+                pose: estimate.world_from_camera,
+            });
+            let branch_true = world.branch_name(sim.sample.branch);
+            let branch_est = world
+                .airway
+                .branch_at(estimate.world_from_camera.translation_mm)
+                .and_then(|b| world.branch_name(b));
+            rows.push(Row {
+                degraded: sim.degraded,
+                branch_true,
+                branch_est,
+                cost: estimate.cost,
+                reinit: estimate.reinit,
+                failed: estimate.failed,
+            });
+            progress(RunProgress::Frames {
+                done: gt.len(),
+                total: frames,
+            });
+        }
+    }
+
+    let errors = frame_errors(&gt, &est);
+    if errors.len() != frames {
+        return Err(RunError::Metrics(format!(
+            "{} of {frames} frames could be paired by time",
+            errors.len()
+        )));
+    }
+    let flags: Vec<FrameFlags> = rows
+        .iter()
+        .map(|r| FrameFlags {
+            degraded: r.degraded,
+            reinit: r.reinit,
+        })
+        .collect();
+    let metrics =
+        RunMetrics::compute(&errors, &flags).map_err(|e| RunError::Metrics(e.to_string()))?;
+    let Some(all) = metrics.unfiltered.as_ref() else {
+        return Err(RunError::Metrics("the flight has no frames".to_owned()));
+    };
+    let figures = |m: &bronchosim_tracker::metrics::TrajectoryMetrics| TrajectoryFigures {
+        frames: m.frames,
+        ate_mean_mm: m.ate_mean_mm,
+        ate_std_mm: m.ate_std_mm,
+        ate_rmse_mm: m.ate_rmse_mm,
+        sr5: m.sr5,
+        sr10: m.sr10,
+        angle_mean_deg: m.angle_mean_deg,
+    };
+    let observed = Observed {
+        sr5: all.sr5,
+        sr10: all.sr10,
+        filtered_sr5: metrics.filtered.as_ref().map(|f| f.sr5),
+        ate_mean_mm: all.ate_mean_mm,
+        ate_rmse_mm: all.ate_rmse_mm,
+        reinit_count: metrics.reinit_count,
+        recovery_frames: metrics.recovery_frames.clone(),
+    };
+    let report = RunReport {
+        scenario: scenario.scenario.name.clone(),
+        method: MethodFigures {
+            depth: params.use_depth,
+            landmarks: params.use_landmarks,
+            centerline: params.use_centerline,
+            reinit: params.reinit,
+        },
+        frames,
+        ate_mean_mm: all.ate_mean_mm,
+        ate_std_mm: all.ate_std_mm,
+        ate_rmse_mm: all.ate_rmse_mm,
+        sr5: all.sr5,
+        sr10: all.sr10,
+        angle_mean_deg: all.angle_mean_deg,
+        filtered: metrics.filtered.as_ref().map(figures),
+        degraded_frames: rows.iter().filter(|r| r.degraded).count(),
+        failed_frames: rows.iter().filter(|r| r.failed).count(),
+        reinit_count: metrics.reinit_count,
+        reinit_frames: metrics.reinit_frames.clone(),
+        recovery_frames: metrics.recovery_frames.clone(),
+        ms_per_frame: Timing::of(&ms),
+        evaluations_per_frame: Timing::of(&evals),
+        cue_quality: CueFigures {
+            depth_absrel: quality.depth_absrel(),
+            landmark_f1: quality.landmark_f1(),
+            clean_frames: quality.clean_frames(),
+        },
+        expect_missed: scenario.expect.check(&observed),
+    };
+
+    // errors.csv
+    let mut csv = String::from(
+        "index,t,error_mm,angle_deg,degraded,branch_true,branch_est,cost,reinit,failed\n",
+    );
+    for (i, (e, r)) in errors.iter().zip(&rows).enumerate() {
+        let _ = writeln!(
+            csv,
+            "{i},{:.6},{:.4},{:.4},{},{},{},{:.6},{},{}",
+            e.t_s,
+            e.error_mm,
+            e.angle_deg,
+            u8::from(r.degraded),
+            r.branch_true.as_deref().unwrap_or(""),
+            r.branch_est.as_deref().unwrap_or(""),
+            r.cost,
+            u8::from(r.reinit),
+            u8::from(r.failed),
+        );
+    }
+    fs::create_dir_all(out_dir).map_err(|source| DatasetError::Io {
+        action: "create folder",
+        source,
+        path: out_dir.to_path_buf(),
+    })?;
+    write_atomic(&out_dir.join("gt.tum"), to_tum(&gt).as_bytes())?;
+    write_atomic(&out_dir.join("est.tum"), to_tum(&est).as_bytes())?;
+    write_atomic(&out_dir.join("errors.csv"), csv.as_bytes())?;
+    let json = serde_json::to_string_pretty(&report).unwrap_or_default() + "\n";
+    write_atomic(&out_dir.join("metrics.json"), json.as_bytes())?;
+    if let Ok(toml) = scenario.to_toml() {
+        write_atomic(&out_dir.join("scenario.toml"), toml.as_bytes())?;
+    }
+    Ok(RunSummary {
+        report,
+        out_dir: out_dir.to_path_buf(),
+        backend,
+    })
+}
+
+/// One frame's row of `errors.csv` besides the errors.
+struct Row {
+    degraded: bool,
+    branch_true: Option<String>,
+    branch_est: Option<String>,
+    cost: f64,
+    reinit: bool,
+    failed: bool,
+}
+
+fn check_output(dir: &Path, force: bool) -> Result<(), RunError> {
+    if dir.is_file() {
+        return Err(RunError::Output {
+            reason: "--out must be a folder, but a file is there".to_owned(),
+            path: dir.to_path_buf(),
+        });
+    }
+    let non_empty = fs::read_dir(dir).is_ok_and(|mut r| r.next().is_some());
+    if non_empty && !force {
+        return Err(RunError::Output {
+            reason: "output folder is not empty (pass --force to replace the run's files)"
+                .to_owned(),
+            path: dir.to_path_buf(),
+        });
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Timing;
+
+    #[test]
+    fn timing_uses_the_median_and_nearest_rank_p95() {
+        let t = Timing::of(&[5.0, 1.0, 3.0, 2.0, 4.0]);
+        assert_eq!((t.median, t.p95), (3.0, 5.0));
+        let values: Vec<f64> = (1..=100).map(f64::from).collect();
+        let t = Timing::of(&values);
+        assert_eq!((t.median, t.p95), (50.5, 95.0));
+        assert_eq!(Timing::of(&[]).median, 0.0);
+    }
+}

@@ -1,0 +1,341 @@
+//! One simulated frame of a scenario: the patient's world (airway, scene, flight, artifact
+//! timeline) and the frame it shows at a time — clean render with every channel, the exposure's
+//! sub-frames averaged into motion blur, the artifacts, the ground-truth labels. The training-set
+//! generator encodes these; the closed-loop runner turns them into cues.
+
+#[cfg(feature = "gpu")]
+use std::sync::Mutex;
+use std::path::Path;
+
+use bronchosim::airway::{Airway, AirwayError};
+use bronchosim::anatomy::{BranchId, grow};
+use bronchosim::artifacts::{
+    self, ArtifactError, ArtifactInput, ArtifactKind, ArtifactSchedule, DegradedThresholds,
+};
+use bronchosim::camera::Camera;
+use bronchosim::flight::{self, Flight, FlightError, FlightSample};
+use bronchosim::labels::{FrameLabels, LandmarkSet, frame_labels};
+use bronchosim::mesh::{self, MeshParams};
+use bronchosim::pose::Pose;
+use bronchosim::render::{
+    Appearance, Channels, CpuRenderer, Frame, MucosaTexture, RenderError, Scene, TextureParams,
+};
+use bronchosim::seed::stable_hash;
+
+use crate::airway::AirwaySource;
+use crate::render::Backend;
+use crate::{Problem, Scenario};
+
+/// Why a scenario could not be simulated.
+#[derive(Debug, thiserror::Error)]
+pub enum SimulateError {
+    /// The scenario is not allowed.
+    #[error("scenario: {0}")]
+    Scenario(#[from] Problem),
+    /// The airway could not be loaded or built.
+    #[error("airway: {0}")]
+    Airway(#[from] AirwayError),
+    /// The flight does not fit this airway (a route name it lacks, names out of order).
+    #[error("flight: {0}")]
+    Flight(#[from] FlightError),
+    /// The artifact timeline is not allowed.
+    #[error("artifacts: {0}")]
+    Artifacts(#[from] ArtifactError),
+    /// The renderer failed.
+    #[error("render: {0}")]
+    Render(String),
+}
+
+impl SimulateError {
+    /// Whether the error is the user's input (scenario, airway folder, route): exit code 2.
+    pub fn is_bad_input(&self) -> bool {
+        match self {
+            SimulateError::Scenario(_) | SimulateError::Flight(_) | SimulateError::Artifacts(_) => {
+                true
+            }
+            SimulateError::Airway(e) => !matches!(e, AirwayError::Io { .. }),
+            SimulateError::Render(_) => false,
+        }
+    }
+}
+
+impl From<RenderError> for SimulateError {
+    fn from(e: RenderError) -> Self {
+        SimulateError::Render(e.to_string())
+    }
+}
+
+/// The seed of patient `patient` of a scenario: the scenario seed itself for a one-patient
+/// scenario, so that a patient's dataset does not depend on how many were asked for otherwise.
+pub fn patient_seed(scenario_seed: u64, patients: u32, patient: usize) -> u64 {
+    if patients == 1 {
+        scenario_seed
+    } else {
+        stable_hash(scenario_seed, "scenario.patient", patient as u64)
+    }
+}
+
+/// Everything about one patient that every frame needs.
+pub struct PatientWorld {
+    /// The patient's seed.
+    pub seed: u64,
+    /// The airway.
+    pub airway: Airway,
+    /// The render scene over its mesh.
+    pub scene: Scene,
+    /// The camera.
+    pub camera: Camera,
+    /// The planned flight.
+    pub flight: Flight,
+    /// The resolved artifact timeline.
+    pub schedule: ArtifactSchedule,
+    /// Landmarks of the named branches (the paper's landmarks).
+    pub landmarks: LandmarkSet,
+    /// Landmarks of every branch (for the visible-branch set).
+    pub all_branches: LandmarkSet,
+}
+
+impl PatientWorld {
+    /// Builds patient `patient` of `scenario`: airway (grown from the patient seed, or loaded),
+    /// scene, flight, artifact timeline.
+    pub fn build(
+        scenario: &Scenario,
+        patient: usize,
+        scenario_dir: &Path,
+    ) -> Result<PatientWorld, SimulateError> {
+        let seed = patient_seed(scenario.scenario.seed, scenario.scenario.patients, patient);
+        let camera = scenario.camera()?;
+        let airway = match scenario.airway_source()? {
+            AirwaySource::Grow(params) => {
+                let tree = grow(&params, seed).map_err(|e| {
+                    SimulateError::Scenario(Problem::OutOfRange {
+                        field: "airway".to_owned(),
+                        value: "these tree parameters".to_owned(),
+                        allowed: e.to_string(),
+                    })
+                })?;
+                let mesh = mesh::build(&tree, &MeshParams::default()).map_err(|e| {
+                    SimulateError::Render(format!("meshing the airway failed: {e}"))
+                })?;
+                Airway::new(tree, mesh)?
+            }
+            AirwaySource::Folder(path) => {
+                let dir = if path.is_absolute() {
+                    path
+                } else {
+                    scenario_dir.join(path)
+                };
+                Airway::load(&dir)?
+            }
+        };
+        let texture = MucosaTexture::bake(seed, &TextureParams::default())?;
+        let scene = Scene::new(airway.mesh().clone(), Appearance::default(), texture)?
+            .with_cartilage_from_tree(airway.tree());
+        let flight = flight::plan(&airway, &scenario.flight, camera.fps, seed)?;
+        let schedule = ArtifactSchedule::new(&scenario.artifacts, flight.duration_s(), seed)?;
+        let landmarks = LandmarkSet::new(airway.tree());
+        let all_branches = LandmarkSet::all_branches(airway.tree());
+        Ok(PatientWorld {
+            seed,
+            airway,
+            scene,
+            camera,
+            flight,
+            schedule,
+            landmarks,
+            all_branches,
+        })
+    }
+
+    /// The anatomical name of branch `id`, if it has one.
+    pub fn branch_name(&self, id: BranchId) -> Option<String> {
+        self.airway
+            .tree()
+            .branches
+            .get(id as usize)
+            .and_then(|b| b.name.clone())
+    }
+
+    /// The exposure's sub-frame poses for frame `index` (empty for a sharp frame): `subframes`
+    /// poses evenly spread over the shutter time, centred on the frame time.
+    fn subframe_poses(&self, index: usize, base_shutter_s: f64, subframes: u32) -> Vec<Pose> {
+        let t = self.flight.frame_time_s(index);
+        let shutter = self
+            .schedule
+            .shutter_s(t, base_shutter_s, self.flight.fps());
+        if shutter <= 0.0 || subframes < 2 {
+            return Vec::new();
+        }
+        (0..subframes)
+            .map(|k| {
+                let f = f64::from(k) / f64::from(subframes - 1) - 0.5;
+                self.flight.sample(t + f * shutter).world_from_camera
+            })
+            .collect()
+    }
+}
+
+/// Renders frames: the CPU reference ray caster, or the wgpu renderer behind a lock.
+pub enum Renderer {
+    /// The CPU reference ray caster.
+    Cpu(CpuRenderer),
+    /// The wgpu renderer; one frame batch at a time.
+    #[cfg(feature = "gpu")]
+    Gpu(Mutex<bronchosim::gpu::GpuRenderer>),
+}
+
+impl Renderer {
+    /// A renderer of `backend` for the world's camera and scene; with the CPU renderer and the
+    /// reason instead when the GPU one is asked for and unavailable.
+    pub fn new(
+        backend: Backend,
+        world: &PatientWorld,
+    ) -> Result<(Renderer, Backend, Option<String>), SimulateError> {
+        if backend == Backend::Gpu {
+            #[cfg(feature = "gpu")]
+            {
+                use bronchosim::gpu::{GpuContext, GpuRenderer, GpuScene};
+                let gpu = GpuContext::new().and_then(|ctx| {
+                    let scene = GpuScene::new(&ctx, &world.scene)?;
+                    GpuRenderer::new(&ctx, &scene, &world.camera)
+                });
+                match gpu {
+                    Ok(r) => return Ok((Renderer::Gpu(Mutex::new(r)), Backend::Gpu, None)),
+                    Err(e) => {
+                        let cpu = CpuRenderer::new(&world.camera)?;
+                        return Ok((Renderer::Cpu(cpu), Backend::Cpu, Some(e.to_string())));
+                    }
+                }
+            }
+            #[cfg(not(feature = "gpu"))]
+            {
+                let cpu = CpuRenderer::new(&world.camera)?;
+                return Ok((
+                    Renderer::Cpu(cpu),
+                    Backend::Cpu,
+                    Some("this build has no `gpu` feature".to_owned()),
+                ));
+            }
+        }
+        Ok((Renderer::Cpu(CpuRenderer::new(&world.camera)?), Backend::Cpu, None))
+    }
+
+    /// Renders the poses in order.
+    pub fn render(&self, world: &PatientWorld, poses: &[Pose], channels: Channels) -> Result<Vec<Frame>, SimulateError> {
+        match self {
+            Renderer::Cpu(r) => Ok(poses
+                .iter()
+                .map(|p| r.render(&world.scene, p, channels))
+                .collect()),
+            #[cfg(feature = "gpu")]
+            Renderer::Gpu(r) => {
+                let mut r = r
+                    .lock()
+                    .map_err(|_| SimulateError::Render("the GPU renderer's lock is poisoned".into()))?;
+                r.render_batch(poses, channels)
+                    .map_err(|e| SimulateError::Render(e.to_string()))
+            }
+        }
+    }
+}
+
+/// Colour only, for the sub-frames of an exposure.
+const RGB_ONLY: Channels = Channels {
+    rgb: true,
+    normals: false,
+    branch_ids: false,
+};
+
+
+/// One simulated frame: what the camera saw and everything true about it.
+#[derive(Clone, Debug)]
+pub struct SimFrame {
+    /// Frame number.
+    pub index: usize,
+    /// The flight's state at the frame time (true pose, branch, wall contact).
+    pub sample: FlightSample,
+    /// The sharp render without artifacts, every channel.
+    pub clean: Frame,
+    /// The frame as the camera delivers it: blur and artifacts, interleaved sRGB.
+    pub rgb: Vec<u8>,
+    /// Per-pixel artifact bits ([`ArtifactKind::mask_bit`]).
+    pub mask: Vec<u16>,
+    /// Artifact classes active in the frame.
+    pub kinds: Vec<ArtifactKind>,
+    /// Projected motion over the exposure, pixels.
+    pub blur_px: f32,
+    /// Whether the frame counts as degraded.
+    pub degraded: bool,
+    /// Ground-truth labels at the true pose.
+    pub labels: FrameLabels,
+}
+
+/// Simulates frame `index` of the world's flight with the given exposure settings.
+pub fn simulate_frame(
+    world: &PatientWorld,
+    renderer: &Renderer,
+    index: usize,
+    shutter_s: f64,
+    subframes: u32,
+    thresholds: &DegradedThresholds,
+) -> Result<SimFrame, SimulateError> {
+    let t = world.flight.frame_time_s(index);
+    let sample = world.flight.sample(t);
+    let pose = sample.world_from_camera;
+    let clean = renderer
+        .render(world, std::slice::from_ref(&pose), Channels::ALL)?
+        .pop()
+        .ok_or_else(|| SimulateError::Render("no frame rendered".to_owned()))?;
+    let subposes = world.subframe_poses(index, shutter_s, subframes);
+    let (blurred, blur_px) = if subposes.is_empty() {
+        (None, 0.0)
+    } else {
+        let subs = renderer.render(world, &subposes, RGB_ONLY)?;
+        let flat: Vec<Vec<u8>> = subs
+            .iter()
+            .map(|f| f.rgb.iter().flatten().copied().collect())
+            .collect();
+        let views: Vec<&[u8]> = flat.iter().map(Vec::as_slice).collect();
+        let acc = artifacts::accumulate_subframes(&views, clean.width, clean.height);
+        let blur = artifacts::blur_length_px(
+            &world.camera,
+            &clean.depth_mm,
+            &subposes[0],
+            &subposes[subposes.len() - 1],
+        );
+        (Some(acc), blur)
+    };
+    let active = world.schedule.active_at(t);
+    let input = ArtifactInput {
+        camera: &world.camera,
+        frame_index: index as u64,
+        t_s: t,
+        seed: world.seed,
+        clean: &clean,
+        blurred_rgb: blurred.as_deref(),
+        blur_px,
+        wall_contact: sample.wall_contact,
+    };
+    let out = artifacts::apply(&input, &active);
+    let degraded = artifacts::is_degraded(&out.mask, blur_px, thresholds);
+    let labels = frame_labels(
+        world.airway.tree(),
+        &world.landmarks,
+        &world.all_branches,
+        &world.camera,
+        &world.scene.bvh,
+        &pose,
+        Some(sample.branch),
+    );
+    Ok(SimFrame {
+        index,
+        sample,
+        clean,
+        rgb: out.rgb,
+        mask: out.mask,
+        kinds: out.kinds,
+        blur_px,
+        degraded,
+        labels,
+    })
+}
