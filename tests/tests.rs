@@ -2,3 +2,5 @@
 //! link time low.
 
 mod airway_world;
+mod fixtures;
+mod generate;

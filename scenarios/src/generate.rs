@@ -280,9 +280,19 @@ fn is_dataset_entry(name: &str) -> bool {
         || name.starts_with("patient_")
 }
 
+/// What a job finds in its output folder.
+enum Start {
+    /// Nothing of this job: start from the first frame.
+    Fresh,
+    /// An interrupted run of this job: go on from where it stopped.
+    Resume,
+    /// A finished run of this job (`--resume` after the end): nothing to do.
+    Complete(Box<Manifest>),
+}
+
 /// Decides what to do with the output folder before anything is written: start fresh, resume,
-/// or refuse. Returns whether the job resumes.
-fn prepare_output(dir: &Path, job: &Job, options: &GenerateOptions) -> Result<bool, GenerateError> {
+/// or refuse.
+fn prepare_output(dir: &Path, job: &Job, options: &GenerateOptions) -> Result<Start, GenerateError> {
     if dir.is_file() {
         return Err(GenerateError::Output {
             reason: "--out must be a folder, but a file is there".to_owned(),
@@ -297,15 +307,22 @@ fn prepare_output(dir: &Path, job: &Job, options: &GenerateOptions) -> Result<bo
         Err(_) => Vec::new(),
     };
     if entries.is_empty() {
-        return Ok(false);
+        return Ok(Start::Fresh);
     }
     let partial = dir.join(PARTIAL_DIR);
     if options.resume {
         let job_path = partial.join("job.json");
         let Ok(text) = fs::read_to_string(&job_path) else {
+            if let Ok(done) = Manifest::load(dir)
+                && done.scenario == job.scenario
+                && done.shard.unwrap_or(Shard::WHOLE) == job.shard
+            {
+                return Ok(Start::Complete(Box::new(done)));
+            }
             return Err(GenerateError::Output {
                 reason: if dir.join(MANIFEST).exists() {
-                    "--resume: this dataset is already complete (pass --force to make it anew)"
+                    "--resume: this folder holds a finished dataset of another scenario or shard \
+                     (pass --force to replace it)"
                         .to_owned()
                 } else {
                     "--resume: no interrupted bronchosim job in this folder".to_owned()
@@ -325,7 +342,7 @@ fn prepare_output(dir: &Path, job: &Job, options: &GenerateOptions) -> Result<bo
                 path: dir.to_path_buf(),
             });
         }
-        return Ok(true);
+        return Ok(Start::Resume);
     }
     if !options.force {
         let hint = if partial.exists() {
@@ -351,7 +368,7 @@ fn prepare_output(dir: &Path, job: &Job, options: &GenerateOptions) -> Result<bo
             path: path.clone(),
         })?;
     }
-    Ok(false)
+    Ok(Start::Fresh)
 }
 
 /// Runs a generation job: writes the scenario's dataset (this shard of it) into `out_dir`
@@ -397,7 +414,33 @@ pub fn generate(
         }
         None => None,
     };
-    let resuming = prepare_output(&dataset_dir, &job, options)?;
+    let resuming = match prepare_output(&dataset_dir, &job, options)? {
+        Start::Fresh => false,
+        Start::Resume => true,
+        Start::Complete(manifest) => {
+            let frames: usize = (0..patients as usize)
+                .map(|p| {
+                    owned_frames(
+                        manifest.frames.get(p).copied().flatten().unwrap_or(0),
+                        patients,
+                        p,
+                        options.shard,
+                        scenario.output.shard_chunk_frames,
+                    )
+                    .len()
+                })
+                .sum();
+            return Ok(GenerateSummary {
+                dataset_dir,
+                frames,
+                resumed_frames: frames,
+                degraded_frames: 0,
+                backend: asked,
+                fallback: None,
+                manifest: *manifest,
+            });
+        }
+    };
     let partial = dataset_dir.join(PARTIAL_DIR);
     if !resuming {
         let text = serde_json::to_string_pretty(&job).unwrap_or_default() + "\n";

@@ -1,0 +1,212 @@
+//! The training-set generator end to end: determinism at any thread count, shard + merge equals
+//! the unsharded run, resume after a kill, refusals, and what the frames say.
+
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use bronchosim::dataset::{FrameRecord, Manifest, PARTIAL_DIR, Shard, contact_sheet, merge};
+use bronchosim_scenarios::Scenario;
+use bronchosim_scenarios::generate::{GenerateOptions, generate};
+
+use crate::fixtures::{files, generation_scenario};
+
+fn scenario(frames: u32) -> Scenario {
+    bronchosim_scenarios::from_str(&generation_scenario(frames), "fixture.toml").expect("fixture")
+}
+
+fn run(scenario: &Scenario, out: &Path, options: &GenerateOptions) -> Manifest {
+    generate(scenario, out, options, &|_| {})
+        .expect("generate")
+        .manifest
+}
+
+fn in_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("pool")
+        .install(f)
+}
+
+#[test]
+fn same_seed_same_bytes_at_one_and_two_threads() {
+    let s = scenario(12);
+    let root = tempfile::tempdir().expect("tempdir");
+    let a = root.path().join("a");
+    let b = root.path().join("b");
+    let ma = in_pool(1, || run(&s, &a, &GenerateOptions::default()));
+    let mb = in_pool(2, || run(&s, &b, &GenerateOptions::default()));
+    assert_eq!(ma, mb);
+    assert_eq!(files(&a), files(&b));
+    ma.verify(&a).expect("manifest matches the files");
+    assert!(!a.join(PARTIAL_DIR).exists(), "resume state left behind");
+    // Every layout entry is there.
+    for name in [
+        "airway.glb",
+        "airway.json",
+        "airway.ply",
+        "camera.json",
+        "poses.tum",
+        "frames.jsonl",
+        "rgb/000011.png",
+        "clean/000000.png",
+        "depth/000000.exr",
+        "normals/000000.exr",
+        "ids/000000.png",
+        "masks/000000.png",
+    ] {
+        assert!(a.join(name).is_file(), "{name} missing");
+    }
+    assert_eq!(ma.frames, vec![Some(12)]);
+}
+
+#[test]
+fn shards_merge_into_the_unsharded_files() {
+    let s = scenario(12);
+    let root = tempfile::tempdir().expect("tempdir");
+    let whole = root.path().join("whole");
+    run(&s, &whole, &GenerateOptions::default());
+    let shards: Vec<_> = (0..3)
+        .map(|i| {
+            let dir = root.path().join(format!("shard{i}"));
+            let options = GenerateOptions {
+                shard: Shard { index: i, count: 3 },
+                ..GenerateOptions::default()
+            };
+            let m = run(&s, &dir, &options);
+            assert_eq!(m.shard, Some(Shard { index: i, count: 3 }));
+            dir
+        })
+        .collect();
+    // Chunks of 5 frames: shard 0 holds 0–4 and 15–, shard 1 holds 5–9, shard 2 holds 10–11.
+    assert!(shards[1].join("rgb/000005.png").is_file());
+    assert!(!shards[1].join("rgb/000000.png").exists());
+    let merged = root.path().join("merged");
+    merge(&shards, &merged).expect("merge");
+    assert_eq!(files(&whole), files(&merged));
+}
+
+#[test]
+fn refuses_a_non_empty_folder_and_bad_routes_write_nothing() {
+    let s = scenario(4);
+    let root = tempfile::tempdir().expect("tempdir");
+    let out = root.path().join("out");
+    std::fs::create_dir_all(&out).expect("mkdir");
+    std::fs::write(out.join("notes.txt"), b"mine").expect("write");
+    let err = generate(&s, &out, &GenerateOptions::default(), &|_| {}).expect_err("non-empty");
+    assert!(err.is_bad_input(), "{err}");
+    assert!(err.to_string().contains("--force"), "{err}");
+    // --force replaces dataset files and leaves other files alone.
+    let forced = GenerateOptions {
+        force: true,
+        ..GenerateOptions::default()
+    };
+    generate(&s, &out, &forced, &|_| {}).expect("forced");
+    assert_eq!(std::fs::read(out.join("notes.txt")).expect("kept"), b"mine");
+
+    let text = generation_scenario(4).replace(r#"["Trachea", "RMB", "RIB"]"#, r#"["Trachea", "LMB", "RIB"]"#);
+    let bad = bronchosim_scenarios::from_str(&text, "bad.toml").expect("names are valid");
+    let fresh = root.path().join("fresh");
+    let err = generate(&bad, &fresh, &GenerateOptions::default(), &|_| {}).expect_err("route");
+    assert!(err.is_bad_input(), "{err}");
+    assert!(!fresh.exists(), "a bad route left {fresh:?} behind");
+}
+
+#[test]
+fn frames_follow_the_route_and_artifacts_mark_their_frames() {
+    let s = scenario(24);
+    let root = tempfile::tempdir().expect("tempdir");
+    let out = root.path().join("out");
+    run(&s, &out, &GenerateOptions::default());
+    let records: Vec<FrameRecord> = std::fs::read_to_string(out.join("frames.jsonl"))
+        .expect("frames.jsonl")
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("record"))
+        .collect();
+    assert_eq!(records.len(), 24);
+    // The branch-level location passes through the route in order (no going back).
+    let order = ["Trachea", "RMB", "RIB"];
+    let mut at = 0;
+    for r in &records {
+        let name = r.branch.as_deref().expect("a named branch on this route");
+        let k = order.iter().position(|n| *n == name).expect("on the route");
+        assert!(k >= at, "went back from {} to {name}", order[at]);
+        at = k;
+    }
+    assert!(at >= 1, "the flight never left the trachea");
+    // Bubbles at 0.2–0.6 s = frames 3..9 at 15 fps; noise everywhere.
+    for r in &records {
+        let t = r.t;
+        let has = |k: &str| r.artifacts.iter().any(|a| a == k);
+        // The same arithmetic as the schedule: active on [start, start + duration).
+        let bubbles = (0.2..0.2 + 0.4).contains(&t);
+        assert_eq!(has("bubbles"), bubbles, "frame {} at {t}", r.index);
+        assert_eq!(has("noise"), t < 1.5, "frame {}", r.index);
+    }
+    // Masks carry the bubble bit exactly on bubble frames.
+    for r in &records {
+        let mask = image::open(out.join(format!("masks/{:06}.png", r.index)))
+            .expect("mask")
+            .into_luma16();
+        let bubble_px = mask.pixels().filter(|p| p.0[0] & 1 != 0).count();
+        let expect = r.artifacts.iter().any(|a| a == "bubbles");
+        assert_eq!(bubble_px > 0, expect, "frame {}", r.index);
+    }
+    let sheet = contact_sheet(&out, 24, 6).expect("contact sheet");
+    assert_eq!(sheet.width(), 6 * 64 + 5 * 2);
+    assert_eq!(sheet.height(), 4 * 64 + 3 * 2);
+}
+
+/// Set by the parent test to make this test binary's child run the job it will kill.
+const CHILD_ENV: &str = "BRONCHOSIM_TEST_GENERATE_CHILD";
+
+#[test]
+fn child_generate_job() {
+    // Only does anything when started by `resume_after_a_kill_gives_the_same_bytes`.
+    let Ok(out) = std::env::var(CHILD_ENV) else {
+        return;
+    };
+    let s = scenario(40);
+    in_pool(1, || run(&s, Path::new(&out), &GenerateOptions::default()));
+}
+
+#[test]
+fn resume_after_a_kill_gives_the_same_bytes() {
+    let root = tempfile::tempdir().expect("tempdir");
+    let killed = root.path().join("killed");
+    let mut child = Command::new(std::env::current_exe().expect("test binary"))
+        .args(["--exact", "generate::child_generate_job", "--nocapture"])
+        .env(CHILD_ENV, &killed)
+        .spawn()
+        .expect("spawn child");
+    // Kill it once a few frames are written.
+    let records = killed.join(PARTIAL_DIR).join("records").join("000");
+    let started = Instant::now();
+    loop {
+        let n = std::fs::read_dir(&records).map_or(0, Iterator::count);
+        if n >= 3 || started.elapsed() > Duration::from_secs(120) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.kill().expect("kill");
+    let _ = child.wait();
+    assert!(
+        !killed.join("manifest.json").exists(),
+        "the child finished before it was killed; make the job longer"
+    );
+    let s = scenario(40);
+    let resume = GenerateOptions {
+        resume: true,
+        ..GenerateOptions::default()
+    };
+    let summary = generate(&s, &killed, &resume, &|_| {}).expect("resume");
+    assert!(summary.resumed_frames >= 3, "{}", summary.resumed_frames);
+    let whole = root.path().join("whole");
+    run(&s, &whole, &GenerateOptions::default());
+    assert_eq!(files(&whole), files(&killed));
+    // Resuming a finished job is a no-op.
+    let again = generate(&s, &killed, &resume, &|_| {}).expect("resume finished");
+    assert_eq!(again.resumed_frames, 40);
+}
