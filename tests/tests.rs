@@ -2,5 +2,6 @@
 //! link time low.
 
 mod airway_world;
+mod closed_loop;
 mod fixtures;
 mod generate;
