@@ -27,7 +27,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::output::{DepthFormat, NormalsFormat, OutputFile};
 use crate::render::{Backend, Channel};
-use crate::simulate::{PatientWorld, Renderer, SimulateError, patient_seed, simulate_frame};
+use crate::simulate::{
+    PatientWorld, Renderer, SimulateError, StageTimes, patient_seed, simulate_frame,
+};
 use crate::{Problem, Scenario};
 
 /// How to run a generation job besides what the scenario says.
@@ -93,6 +95,8 @@ pub struct GenerateSummary {
     pub fallback: Option<String>,
     /// The manifest written.
     pub manifest: Manifest,
+    /// CPU time per stage, summed over the frames this run made (not the resumed ones).
+    pub times: StageTimes,
 }
 
 /// Why a generation job failed. [`GenerateError::is_bad_input`] separates the user's mistakes
@@ -179,7 +183,7 @@ impl FrameWriter<'_> {
         world: &PatientWorld,
         renderer: &Renderer,
         index: usize,
-    ) -> Result<(Vec<(String, Vec<u8>)>, FrameRecord), GenerateError> {
+    ) -> Result<(Vec<(String, Vec<u8>)>, FrameRecord, StageTimes), GenerateError> {
         let render = &self.scenario.render;
         let sim = simulate_frame(
             world,
@@ -209,6 +213,7 @@ impl FrameWriter<'_> {
                 })
                 .collect(),
         };
+        let clock = std::time::Instant::now();
         let clean = &sim.clean;
         let degraded_rgb = &sim.rgb;
         let mask = &sim.mask;
@@ -257,7 +262,9 @@ impl FrameWriter<'_> {
                 images::encode_gray16_png("masks", mask, w, h)?,
             ));
         }
-        Ok((files, record))
+        let mut times = sim.times;
+        times.encode_ms = clock.elapsed().as_secs_f64() * 1e3;
+        Ok((files, record, times))
     }
 }
 
@@ -438,6 +445,7 @@ pub fn generate(
                 backend: asked,
                 fallback: None,
                 manifest: *manifest,
+                times: StageTimes::default(),
             });
         }
     };
@@ -455,6 +463,7 @@ pub fn generate(
     let mut used_backend = asked;
     let mut fallback = None;
     let done = AtomicUsize::new(0);
+    let mut times = StageTimes::default();
     for &p in &owned_patients {
         let world = match first.take() {
             Some(w) => w,
@@ -499,19 +508,27 @@ pub fn generate(
             thresholds: thresholds.clone(),
         };
         let total_now = total_frames;
-        todo.par_iter().try_for_each(|&i| -> Result<(), GenerateError> {
-            let (files, record) = writer.frame(&world, &renderer, i)?;
+        let patient_times: Vec<StageTimes> = todo
+            .par_iter()
+            .map(|&i| -> Result<StageTimes, GenerateError> {
+            let (files, record, mut t) = writer.frame(&world, &renderer, i)?;
+            let clock = std::time::Instant::now();
             for (rel, bytes) in &files {
                 write_atomic(&dataset_dir.join(rel), bytes)?;
             }
             write_atomic(&record_path(&partial, p, i), record.to_line().as_bytes())?;
+            t.write_ms = clock.elapsed().as_secs_f64() * 1e3;
             let n = done.fetch_add(1, Ordering::Relaxed) + 1;
             progress(Progress::Frames {
                 done: n,
                 total: total_now.max(n),
             });
-            Ok(())
-        })?;
+            Ok(t)
+        })
+            .collect::<Result<_, _>>()?;
+        for t in &patient_times {
+            times.add(t);
+        }
 
         // frames.jsonl: this shard's lines, in frame order, from the records.
         let mut lines = String::new();
@@ -565,6 +582,7 @@ pub fn generate(
         backend: used_backend,
         fallback,
         manifest,
+        times,
     })
 }
 

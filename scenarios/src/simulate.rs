@@ -268,6 +268,42 @@ pub struct SimFrame {
     pub degraded: bool,
     /// Ground-truth labels at the true pose.
     pub labels: FrameLabels,
+    /// Where this frame's time went.
+    pub times: StageTimes,
+}
+
+/// CPU time of each stage of simulating a frame, milliseconds (summed over frames by the
+/// generator to say where the time goes).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StageTimes {
+    /// Rendering the clean frame, every channel.
+    pub render_ms: f64,
+    /// Rendering and averaging the exposure's sub-frames.
+    pub blur_ms: f64,
+    /// Applying the artifacts.
+    pub artifacts_ms: f64,
+    /// Ground-truth labels (landmark visibility by ray casting).
+    pub labels_ms: f64,
+    /// Encoding the images (generator only).
+    pub encode_ms: f64,
+    /// Writing the files (generator only).
+    pub write_ms: f64,
+}
+
+impl StageTimes {
+    /// Adds another frame's times.
+    pub fn add(&mut self, other: &StageTimes) {
+        self.render_ms += other.render_ms;
+        self.blur_ms += other.blur_ms;
+        self.artifacts_ms += other.artifacts_ms;
+        self.labels_ms += other.labels_ms;
+        self.encode_ms += other.encode_ms;
+        self.write_ms += other.write_ms;
+    }
+}
+
+fn ms_since(t: std::time::Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
 }
 
 /// Simulates frame `index` of the world's flight with the given exposure settings.
@@ -282,10 +318,14 @@ pub fn simulate_frame(
     let t = world.flight.frame_time_s(index);
     let sample = world.flight.sample(t);
     let pose = sample.world_from_camera;
+    let mut times = StageTimes::default();
+    let clock = std::time::Instant::now();
     let clean = renderer
         .render(world, std::slice::from_ref(&pose), Channels::ALL)?
         .pop()
         .ok_or_else(|| SimulateError::Render("no frame rendered".to_owned()))?;
+    times.render_ms = ms_since(clock);
+    let clock = std::time::Instant::now();
     let subposes = world.subframe_poses(index, shutter_s, subframes);
     let (blurred, blur_px) = if subposes.is_empty() {
         (None, 0.0)
@@ -305,6 +345,8 @@ pub fn simulate_frame(
         );
         (Some(acc), blur)
     };
+    times.blur_ms = ms_since(clock);
+    let clock = std::time::Instant::now();
     let active = world.schedule.active_at(t);
     let input = ArtifactInput {
         camera: &world.camera,
@@ -318,6 +360,8 @@ pub fn simulate_frame(
     };
     let out = artifacts::apply(&input, &active);
     let degraded = artifacts::is_degraded(&out.mask, blur_px, thresholds);
+    times.artifacts_ms = ms_since(clock);
+    let clock = std::time::Instant::now();
     let labels = frame_labels(
         world.airway.tree(),
         &world.landmarks,
@@ -327,6 +371,7 @@ pub fn simulate_frame(
         &pose,
         Some(sample.branch),
     );
+    times.labels_ms = ms_since(clock);
     Ok(SimFrame {
         index,
         sample,
@@ -337,5 +382,6 @@ pub fn simulate_frame(
         blur_px,
         degraded,
         labels,
+        times,
     })
 }

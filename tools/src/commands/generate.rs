@@ -114,5 +114,19 @@ pub fn run(args: &GenerateArgs) -> CliResult {
         new_frames as f64 / seconds.max(1e-9),
         summary.dataset_dir.display()
     );
+    if new_frames > 0 {
+        let t = &summary.times;
+        let per = |ms: f64| ms / new_frames as f64;
+        println!(
+            "  CPU ms per frame: render {:.1}, sub-frames {:.1}, artifacts {:.1}, labels {:.1}, \
+             encode {:.1}, write {:.1}",
+            per(t.render_ms),
+            per(t.blur_ms),
+            per(t.artifacts_ms),
+            per(t.labels_ms),
+            per(t.encode_ms),
+            per(t.write_ms)
+        );
+    }
     Ok(())
 }
