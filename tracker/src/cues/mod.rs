@@ -13,6 +13,21 @@
 
 use bronchosim::labels::FrameLabels;
 
+mod params;
+mod perturbed;
+mod quality;
+#[cfg(test)]
+mod tests;
+
+pub use params::{
+    CueParamError, DepthNoiseParams, DepthOutput, LandmarkNoiseParams, PerturbedCueParams,
+};
+pub use perturbed::{PerturbedCues, SOURCE_NAME as PERTURBED_SOURCE_NAME, sibling_pairs};
+pub use quality::{
+    CLEAN_MAX_BLUR_PX, CueQuality, CueQualitySummary, LANDMARK_MATCH_RADIUS_FRAC,
+    LANDMARK_SCORE_THRESHOLD, LandmarkCounts, absrel_after_fit, is_clean, landmark_counts,
+};
+
 /// How the values of a [`DepthCue`] relate to metric depth `z` (mm).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
