@@ -10,6 +10,12 @@
 //! Positions are pixels of the *frame* camera (OpenCV convention: pixel (0, 0) has its centre
 //! at (0, 0), u right, v down), whatever resolution the network works at internally; a depth map
 //! may have its own size (the network's output) and is sampled by normalised image position.
+//!
+//! Sources and figures here:
+//! - [`PerturbedCues`] (`"perturbed"`): ground truth erred the way networks err, every knob in
+//!   the scenario's `[cues]` section ([`PerturbedCueParams`]), seeded;
+//! - [`CueQuality`]: depth AbsRel after a scale-and-shift fit and landmark precision, recall
+//!   and F1 over a run, for the run's metrics ([`CueQualitySummary`]).
 
 use bronchosim::labels::FrameLabels;
 

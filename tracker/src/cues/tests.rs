@@ -747,3 +747,105 @@ fn quality_summary_serialises_the_calibration_figures() {
     let json = serde_json::to_string(&s).expect("serialises");
     assert!(json.contains("\"landmark_f1\":0.") && json.contains("\"depth_absrel\":null"));
 }
+
+/// Variance of `values` over the pixels where `take` holds.
+fn variance(values: &[f32], take: impl Fn(usize) -> bool) -> f64 {
+    let picked: Vec<f64> = values
+        .iter()
+        .enumerate()
+        .filter(|(k, v)| take(*k) && v.is_finite())
+        .map(|(_, v)| f64::from(*v))
+        .collect();
+    let mean = picked.iter().sum::<f64>() / picked.len() as f64;
+    picked.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / picked.len() as f64
+}
+
+#[test]
+fn mucus_smears_specular_reads_near_and_motion_blur_smooths() {
+    let fx = fixture();
+    let frame = &fx.frames[12];
+    let w = FRAME_PX as usize;
+    let n = frame.depth_mm.len();
+    let mut p = exact();
+    p.depth.width = FRAME_PX;
+    p.depth.height = FRAME_PX;
+    let run = |mask: &[u16], blur_px: f32| {
+        let mut s = PerturbedCues::new(&p, FRAME_PX, FRAME_PX, 6).expect("valid");
+        let t = CueTruth {
+            artifact_mask: mask,
+            blur_px,
+            ..truth(frame)
+        };
+        s.cues(&input(0, Some(t)))
+            .expect("cues")
+            .depth
+            .expect("depth")
+            .values
+    };
+    let clean = run(&[], 0.0);
+    // Mucus over the central third: the depth there is smeared (much less variance than the
+    // true depth), the rest untouched.
+    let central =
+        |k: usize| (w / 3..2 * w / 3).contains(&(k % w)) && (w / 3..2 * w / 3).contains(&(k / w));
+    let mucus: Vec<u16> = (0..n)
+        .map(|k| {
+            if central(k) {
+                ArtifactKind::Mucus.mask_bit()
+            } else {
+                0
+            }
+        })
+        .collect();
+    let smeared = run(&mucus, 0.0);
+    let (v_clean, v_mucus) = (variance(&clean, central), variance(&smeared, central));
+    assert!(v_mucus < 0.5 * v_clean, "variance {v_mucus} vs {v_clean}");
+    assert!(
+        (0..n)
+            .filter(|&k| !central(k))
+            .all(|k| smeared[k] == clean[k])
+    );
+    // Specular highlights read nearer than the wall they sit on.
+    let specular: Vec<u16> = (0..n)
+        .map(|k| {
+            if central(k) {
+                ArtifactKind::Specular.mask_bit()
+            } else {
+                0
+            }
+        })
+        .collect();
+    let highlight = run(&specular, 0.0);
+    assert!(
+        (0..n)
+            .filter(|&k| central(k))
+            .all(|k| highlight[k] < clean[k])
+    );
+    // Motion blur smooths the map: neighbouring values differ less (squared differences).
+    let roughness =
+        |v: &[f32]| -> f64 { v.windows(2).map(|p| f64::from(p[1] - p[0]).powi(2)).sum() };
+    let blurred = run(&[], 8.0);
+    assert!(roughness(&blurred) < 0.8 * roughness(&clean));
+}
+
+#[test]
+fn degraded_frames_give_worse_depth_than_clean_ones() {
+    let fx = fixture();
+    let mut p = PerturbedCueParams::default();
+    p.landmarks.enabled = false;
+    p.depth.width = 128;
+    p.depth.height = 128;
+    let mut s = PerturbedCues::new(&p, FRAME_PX, FRAME_PX, 7).expect("valid");
+    let mut q = CueQuality::new();
+    for (k, f) in fx.frames.iter().enumerate() {
+        let t = CueTruth {
+            degraded: k % 2 == 1,
+            ..truth(f)
+        };
+        let cues = s.cues(&input(k, Some(t))).expect("cues");
+        q.add_frame(&cues, &t, FRAME_PX, FRAME_PX);
+    }
+    assert_eq!(q.clean_frames(), fx.frames.len() / 2);
+    let clean = q.depth_absrel().expect("clean depth");
+    let all = q.depth_absrel_all().expect("depth");
+    assert!(all > 1.5 * clean, "all {all} vs clean {clean}");
+}
