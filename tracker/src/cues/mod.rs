@@ -10,8 +10,29 @@
 //! Positions are pixels of the *frame* camera (OpenCV convention: pixel (0, 0) has its centre
 //! at (0, 0), u right, v down), whatever resolution the network works at internally; a depth map
 //! may have its own size (the network's output) and is sampled by normalised image position.
+//!
+//! Sources and figures here:
+//! - [`PerturbedCues`] (`"perturbed"`): ground truth erred the way networks err, every knob in
+//!   the scenario's `[cues]` section ([`PerturbedCueParams`]), seeded;
+//! - [`CueQuality`]: depth AbsRel after a scale-and-shift fit and landmark precision, recall
+//!   and F1 over a run, for the run's metrics ([`CueQualitySummary`]).
 
 use bronchosim::labels::FrameLabels;
+
+mod params;
+mod perturbed;
+mod quality;
+#[cfg(test)]
+mod tests;
+
+pub use params::{
+    CueParamError, DepthNoiseParams, DepthOutput, LandmarkNoiseParams, PerturbedCueParams,
+};
+pub use perturbed::{PerturbedCues, SOURCE_NAME as PERTURBED_SOURCE_NAME, sibling_pairs};
+pub use quality::{
+    CLEAN_MAX_BLUR_PX, CueQuality, CueQualitySummary, LANDMARK_MATCH_RADIUS_FRAC,
+    LANDMARK_SCORE_THRESHOLD, LandmarkCounts, absrel_after_fit, is_clean, landmark_counts,
+};
 
 /// How the values of a [`DepthCue`] relate to metric depth `z` (mm).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
