@@ -6,7 +6,16 @@
 //! re-initialising automatically after failures. It never sees the true pose after the first
 //! frame, so it runs unchanged on a real patient's airway and real frames.
 //!
-//! This far the crate holds the optimisation and evaluation foundations:
+//! The parts:
+//! - [`tracker`]: [`Tracker`], one [`Tracker::track`] call per frame: Powell from the previous
+//!   estimate, failure test against `tau`, automatic re-initialisation at the voted branch;
+//! - [`map`]: [`TrackerMap`], everything the tracker knows of an airway (render scene,
+//!   landmarks, centerlines, names), built once from a loaded [`bronchosim::airway::Airway`];
+//! - [`cost`]: the PANSv2 cost (depth NCC, landmark alignment, centerline prior) and its
+//!   allocation-free evaluation;
+//! - [`voting`]: the branch-level location from landmark detections, voted over a window;
+//! - [`params`]: [`TrackerParams`], the `[tracker]` section of a scenario;
+//! - [`cues`]: what the tracker is told about each frame;
 //! - [`powell`]: Powell's method with Brent line searches, as scipy's
 //!   `minimize(method="Powell")`;
 //! - [`increment`]: the 6-vector pose increment Powell optimises, applied to the previous
@@ -45,7 +54,19 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+pub mod cost;
 pub mod cues;
 pub mod increment;
+pub mod map;
 pub mod metrics;
+pub mod params;
 pub mod powell;
+#[cfg(test)]
+mod testkit;
+pub mod tracker;
+pub mod voting;
+
+pub use cost::CostTerms;
+pub use map::TrackerMap;
+pub use params::{TrackerParamError, TrackerParams};
+pub use tracker::{FrameEstimate, Tracker, TrackerError};

@@ -77,6 +77,12 @@ pub struct PowellOptions {
     /// default, reproduces scipy's evaluation counts); `false` reuses the known value and saves
     /// one evaluation per line search without changing the path of a deterministic cost.
     pub reevaluate_line_start: bool,
+    /// Absolute floor of each line search's tolerance on the step length (scipy's `_mintol`,
+    /// 1e-11, the default). Brent's tolerance is `100 · xtol · |α| + line_abs_tol`, so when the
+    /// line minimum is at `α ≈ 0` (the point is already best along that direction) scipy
+    /// shrinks the bracket to ~1e-11 — dozens of evaluations. A cost with a natural resolution
+    /// (0.01 mm for a pose) can stop there instead. Finite and `≥ 0`.
+    pub line_abs_tol: f64,
 }
 
 impl Default for PowellOptions {
@@ -87,6 +93,7 @@ impl Default for PowellOptions {
             maxiter: None,
             maxfev: None,
             reevaluate_line_start: true,
+            line_abs_tol: BRENT_MIN_TOL,
         }
     }
 }
@@ -152,6 +159,14 @@ pub enum PowellError {
         "powell ftol = {value} is not allowed; it must be finite and >= 0 (scipy's default is 1e-4)"
     )]
     Ftol {
+        /// The value given.
+        value: f64,
+    },
+    /// `line_abs_tol` is negative or not finite.
+    #[error(
+        "powell line_abs_tol = {value} is not allowed; it must be finite and >= 0 (scipy's is 1e-11)"
+    )]
+    LineAbsTol {
         /// The value given.
         value: f64,
     },
@@ -222,6 +237,11 @@ where
             value: options.ftol,
         });
     }
+    if !(options.line_abs_tol.is_finite() && options.line_abs_tol >= 0.0) {
+        return Err(PowellError::LineAbsTol {
+            value: options.line_abs_tol,
+        });
+    }
     if options.maxfev == Some(0) {
         return Err(PowellError::MaxFevZero);
     }
@@ -246,6 +266,7 @@ where
     };
     let line = LineSettings {
         tol: options.xtol * LINE_TOL_PER_XTOL,
+        abs_tol: options.line_abs_tol,
         reevaluate_start: options.reevaluate_line_start,
     };
     let mut state = State {
@@ -323,6 +344,8 @@ struct State<const N: usize> {
 struct LineSettings {
     /// Brent's relative tolerance on the step length.
     tol: f64,
+    /// Absolute floor of that tolerance.
+    abs_tol: f64,
     /// Whether the start of each line is evaluated again (scipy) or its value reused.
     reevaluate_start: bool,
 }
@@ -431,7 +454,7 @@ where
     let known_start = (!line.reevaluate_start).then_some(state.f);
     let mut phi = |alpha: f64| objective.eval_along(&p, direction, alpha);
     let (alpha, f) = match bracket(&mut phi, known_start)? {
-        Bracket::Valid(b) => brent(&mut phi, &b, line.tol)?,
+        Bracket::Valid(b) => brent(&mut phi, &b, line.tol, line.abs_tol)?,
         Bracket::Invalid(b) => b.best(),
     };
     let mut step = *direction;
@@ -584,7 +607,7 @@ where
 /// Brent's minimiser inside a valid bracket (scipy's `Brent.optimize`): parabolic
 /// interpolation through the three best points when it steps inside the bracket and shrinks
 /// fast enough, golden sections otherwise. Returns the step length and its cost.
-fn brent<P>(phi: &mut P, bracket: &Triple, tol: f64) -> Result<(f64, f64), Exhausted>
+fn brent<P>(phi: &mut P, bracket: &Triple, tol: f64, abs_tol: f64) -> Result<(f64, f64), Exhausted>
 where
     P: FnMut(f64) -> Result<f64, Exhausted>,
 {
@@ -598,7 +621,7 @@ where
     let mut deltax: f64 = 0.0;
     let mut rat: f64 = 0.0;
     for _ in 0..BRENT_MAX_ITER {
-        let tol1 = tol * x.abs() + BRENT_MIN_TOL;
+        let tol1 = tol * x.abs() + abs_tol;
         let tol2 = 2.0 * tol1;
         let xmid = 0.5 * (a + b);
         if (x - xmid).abs() < tol2 - 0.5 * (b - a) {
@@ -984,6 +1007,40 @@ mod tests {
         let r = minimize(|x: &[f64; 1]| -x[0], [0.0], &defaults()).expect("valid start");
         assert!(r.f < -1e6, "walked far downhill: {}", r.f);
         assert!(r.nfev <= 1000);
+    }
+
+    /// A coordinate already at its minimum costs scipy dozens of evaluations (Brent shrinks its
+    /// bracket around α = 0 to 1e-11); an absolute floor stops it at the floor's resolution.
+    #[test]
+    fn absolute_line_tolerance_saves_evaluations_where_no_step_is_needed() {
+        // Kinks at the minimum (as a rendered cost has) defeat the parabolic steps.
+        let f = |x: &[f64; 3]| (x[0] - 1.0).powi(2) + x[1].abs() + 2.0 * x[2].abs();
+        let scipy = minimize(f, [0.0; 3], &defaults()).expect("valid");
+        let floored = minimize(
+            f,
+            [0.0; 3],
+            &PowellOptions {
+                line_abs_tol: 1e-3,
+                ..defaults()
+            },
+        )
+        .expect("valid");
+        assert!(
+            floored.nfev * 2 < scipy.nfev,
+            "{} vs {}",
+            floored.nfev,
+            scipy.nfev
+        );
+        assert!((floored.x[0] - 1.0).abs() < 1e-2, "{:?}", floored.x);
+        assert!(floored.x[1].abs() < 1e-2 && floored.x[2].abs() < 1e-2);
+        let bad = PowellOptions {
+            line_abs_tol: -1.0,
+            ..defaults()
+        };
+        assert!(matches!(
+            minimize(f, [0.0; 3], &bad),
+            Err(PowellError::LineAbsTol { .. })
+        ));
     }
 
     #[test]

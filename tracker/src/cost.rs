@@ -1,0 +1,416 @@
+//! The PANSv2 cost of a candidate pose: `L = α1·L_depth + α2·L_landmark + α3·L_centerline`.
+//!
+//! - **Depth**, `1 − NCC(z, z̄(s))` (range 0..2): the candidate's view is rendered by the CPU
+//!   fast path ([`DepthRenderer`]) at a small grid (`cost_width × cost_height`) and correlated
+//!   with the depth cue resampled to the same grid. The cue is box-averaged: every cue pixel
+//!   whose centre falls in a grid cell's footprint (the same normalised image area) counts,
+//!   holes (non-finite values) left out, so network noise averages away. A [`DepthKind::Disparity`]
+//!   cue is compared with `1/z` of the render. Only cells that are valid in both (a finite cue
+//!   value and a wall hit in the render) count; NCC is invariant to the unknown scale and shift
+//!   of relative depth. When fewer than [`MIN_OVERLAP`] of the cue's valid cells overlap a hit
+//!   (a candidate outside the lumen seeing nothing), or either side is flat, the term is 2 (the
+//!   worst), so such candidates never win.
+//! - **Landmarks** (range 0..~1): the paper's score-weighted mean L2 distance between detected
+//!   and expected positions, over detections with score ≥ `min_landmark_score` whose branch the
+//!   map knows, in units of the frame's image diagonal so the weights do not depend on the
+//!   resolution. The expected position is exactly [`bronchosim::labels::LandmarkSet::project`]'s
+//!   (furthest visible centerline sample, wall occlusion tested), computed only for the detected
+//!   branches, so the term is 0 at the true pose with perfect cues. A detected branch that the
+//!   candidate cannot see costs `missing_landmark_penalty` diagonals.
+//! - **Centerline** (range 0..`centerline_cap`): the paper's likelihood is the product of
+//!   Gaussians `N(d; 0, σd²)·N(φ; 0, σφ²)` with `σd = r/2` and `σφ = π/6`, for the distance `d` of
+//!   the camera centre from the voted branch's centerline and the angle `φ` between the optical
+//!   axis and the branch direction there. The cost is its negative logarithm with the constant
+//!   normalisers dropped: `d²/(2σd²) + φ²/(2σφ²)` — 0 on the axis, 0.5 at `d = r/2` or
+//!   `φ = 30°` — capped at `centerline_cap` so that a wrong vote cannot outweigh the image
+//!   terms. Chosen over `1 − product` because the log keeps a gradient far from the axis
+//!   (`1 − product` saturates at 1 beyond about `d = r`) and adds to the other terms the way
+//!   log-likelihoods add. Because votes lag by a few frames at a bifurcation and one-landmark
+//!   frames can name a child of the camera's branch, the term takes the best of the voted
+//!   branch, its parent and its children.
+//!
+//! A term switched off, or without a cue this frame (no usable depth, no usable detection, no
+//! branch), is left out of the sum and reported as `None` in [`CostTerms`].
+//!
+//! Grid size, measured (`cargo bench -p bronchosim-tracker --bench track`, 256×256 frames,
+//! perfect cues, one thread): see [`crate::tracker`] for the figures that set the default 24×24.
+
+use bronchosim::anatomy::BranchId;
+use bronchosim::camera::{Camera, Lens};
+use bronchosim::pose::Pose;
+use bronchosim::render::DepthRenderer;
+use glam::{Vec2, Vec3};
+
+use crate::cues::{Cues, DepthKind};
+use crate::map::TrackerMap;
+use crate::params::TrackerParams;
+use crate::tracker::TrackerError;
+
+/// Least fraction of the cue's valid grid cells that must overlap a rendered wall hit for the
+/// depth term to be computed (otherwise it is 2, the worst).
+pub const MIN_OVERLAP: f64 = 0.5;
+
+/// Least fraction of the grid's cells that must hold a finite cue value for the depth cue to be
+/// used at all: a cue that is mostly holes carries no shape.
+pub const MIN_CUE_COVERAGE: f64 = 0.25;
+
+/// σφ of the paper's centerline Gaussian: π/6.
+const SIGMA_ANGLE_RAD: f64 = std::f64::consts::PI / 6.0;
+
+/// The unweighted terms of one evaluation; `None` where the term is off or has no cue.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct CostTerms {
+    /// `1 − NCC`, 0..2.
+    pub depth: Option<f64>,
+    /// Score-weighted mean distance, image diagonals.
+    pub landmarks: Option<f64>,
+    /// Negative log of the centerline likelihood, capped.
+    pub centerline: Option<f64>,
+}
+
+/// One usable detection: landmark index, score and frame pixel position.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Detection {
+    landmark: usize,
+    score: f64,
+    uv: Vec2,
+}
+
+/// One frame's cues, resampled for the cost: the depth cue on the cost grid and the usable
+/// detections. Built by [`CostModel::prepare`].
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PreparedCues {
+    /// Cue on the cost grid, row-major; NaN where the cell had no finite cue value. Empty when
+    /// there is no usable depth cue.
+    grid: Vec<f32>,
+    kind: Option<DepthKind>,
+    valid_cells: usize,
+    detections: Vec<Detection>,
+}
+
+impl PreparedCues {
+    /// Whether a usable depth cue is present.
+    pub fn has_depth(&self) -> bool {
+        self.kind.is_some()
+    }
+
+    /// Number of usable detections (score ≥ minimum, branch known).
+    pub fn detection_count(&self) -> usize {
+        self.detections.len()
+    }
+
+    /// Landmark indices of the usable detections, with their scores.
+    pub fn detections(&self) -> impl Iterator<Item = (usize, f64)> + '_ {
+        self.detections.iter().map(|d| (d.landmark, d.score))
+    }
+}
+
+/// The cost's machinery for one frame camera: the depth fast path at the cost grid and the
+/// scratch buffers, so an evaluation allocates nothing.
+#[derive(Clone, Debug)]
+pub struct CostModel {
+    frame_camera: Camera,
+    frame_lens: Lens,
+    diagonal_px: f64,
+    renderer: DepthRenderer,
+    depth_mm: Vec<f32>,
+    order: Vec<(f32, usize)>,
+    /// How many evaluations have been made.
+    evaluations: usize,
+}
+
+impl CostModel {
+    /// A cost model for frames of `frame_camera`, rendering at `cost_width × cost_height`.
+    pub fn new(frame_camera: &Camera, params: &TrackerParams) -> Result<Self, TrackerError> {
+        frame_camera.validate()?;
+        let grid_camera = frame_camera.scaled(params.cost_width, params.cost_height)?;
+        let renderer = DepthRenderer::new(&grid_camera)?;
+        let n = renderer.pixel_count();
+        Ok(Self {
+            frame_camera: frame_camera.clone(),
+            frame_lens: frame_camera.lens(),
+            diagonal_px: f64::from(frame_camera.width).hypot(f64::from(frame_camera.height)),
+            renderer,
+            depth_mm: vec![0.0; n],
+            order: Vec::new(),
+            evaluations: 0,
+        })
+    }
+
+    /// Evaluations made so far.
+    pub fn evaluations(&self) -> usize {
+        self.evaluations
+    }
+
+    /// Resamples a frame's cues for the cost (see the module docs). A depth cue whose size does
+    /// not match its values, or that covers less than [`MIN_CUE_COVERAGE`] of the grid, is
+    /// dropped; so are detections with a non-finite position or score, a score below the
+    /// minimum, or a branch the map does not know, and repeats of a branch (the first is kept).
+    pub fn prepare(&self, map: &TrackerMap, params: &TrackerParams, cues: &Cues) -> PreparedCues {
+        let mut out = PreparedCues::default();
+        if let Some(cue) = cues.depth.as_ref().filter(|_| params.use_depth) {
+            let (gw, gh) = (params.cost_width as usize, params.cost_height as usize);
+            let (cw, ch) = (cue.width as usize, cue.height as usize);
+            if cw > 0 && ch > 0 && cue.values.len() == cw * ch {
+                let mut sum = vec![0.0f64; gw * gh];
+                let mut count = vec![0u32; gw * gh];
+                for j in 0..ch {
+                    // Cell of the pixel centre: floor((j + 0.5) · gh / ch), exact in integers.
+                    let gj = ((2 * j + 1) * gh) / (2 * ch);
+                    for i in 0..cw {
+                        let v = cue.values[j * cw + i];
+                        if v.is_finite() {
+                            let gi = ((2 * i + 1) * gw) / (2 * cw);
+                            sum[gj * gw + gi] += f64::from(v);
+                            count[gj * gw + gi] += 1;
+                        }
+                    }
+                }
+                out.grid = sum
+                    .iter()
+                    .zip(&count)
+                    .map(|(&s, &c)| {
+                        if c > 0 {
+                            (s / f64::from(c)) as f32
+                        } else {
+                            f32::NAN
+                        }
+                    })
+                    .collect();
+                out.valid_cells = count.iter().filter(|&&c| c > 0).count();
+                if out.valid_cells as f64 >= MIN_CUE_COVERAGE * (gw * gh) as f64 {
+                    out.kind = Some(cue.kind);
+                } else {
+                    out.grid.clear();
+                    out.valid_cells = 0;
+                }
+            }
+        }
+        if params.use_landmarks {
+            for det in &cues.landmarks {
+                let usable = det.score.is_finite()
+                    && det.score >= params.min_landmark_score
+                    && det.score > 0.0
+                    && det.u.is_finite()
+                    && det.v.is_finite();
+                let Some(landmark) = map.landmark_index(&det.branch).filter(|_| usable) else {
+                    continue;
+                };
+                if out.detections.iter().any(|d| d.landmark == landmark) {
+                    continue;
+                }
+                out.detections.push(Detection {
+                    landmark,
+                    score: f64::from(det.score),
+                    uv: Vec2::new(det.u, det.v),
+                });
+            }
+        }
+        out
+    }
+
+    /// The cost of `pose` and its terms. `branches` are the branches whose centerlines the
+    /// centerline term may use (empty: no centerline term). Never NaN: a pose that cannot be
+    /// scored costs `+∞`.
+    pub fn evaluate(
+        &mut self,
+        map: &TrackerMap,
+        params: &TrackerParams,
+        cues: &PreparedCues,
+        branches: &[BranchId],
+        pose: &Pose,
+    ) -> (f64, CostTerms) {
+        self.evaluations += 1;
+        if !(pose.translation_mm.is_finite() && pose.rotation.is_finite()) {
+            return (f64::INFINITY, CostTerms::default());
+        }
+        let mut terms = CostTerms::default();
+        if let Some(kind) = cues.kind {
+            terms.depth = Some(self.depth_term(map, cues, kind, pose));
+        }
+        if !cues.detections.is_empty() {
+            terms.landmarks = Some(self.landmark_term(map, params, cues, pose));
+        }
+        if params.use_centerline && !branches.is_empty() {
+            terms.centerline = centerline_term(map, params, branches, pose);
+        }
+        let total = params.alpha_depth * terms.depth.unwrap_or(0.0)
+            + params.alpha_landmarks * terms.landmarks.unwrap_or(0.0)
+            + params.alpha_centerline * terms.centerline.unwrap_or(0.0);
+        (if total.is_nan() { f64::INFINITY } else { total }, terms)
+    }
+
+    fn depth_term(
+        &mut self,
+        map: &TrackerMap,
+        cues: &PreparedCues,
+        kind: DepthKind,
+        pose: &Pose,
+    ) -> f64 {
+        if self
+            .renderer
+            .render(map.scene(), pose, &mut self.depth_mm, None)
+            .is_err()
+        {
+            return 2.0;
+        }
+        let (mut n, mut sc, mut sr, mut scc, mut srr, mut scr) = (0usize, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for (&c, &z) in cues.grid.iter().zip(&self.depth_mm) {
+            if !(c.is_finite() && z > 0.0) {
+                continue;
+            }
+            let c = f64::from(c);
+            let r = match kind {
+                DepthKind::Relative => f64::from(z),
+                DepthKind::Disparity => 1.0 / f64::from(z),
+            };
+            n += 1;
+            sc += c;
+            sr += r;
+            scc += c * c;
+            srr += r * r;
+            scr += c * r;
+        }
+        if (n as f64) < MIN_OVERLAP * cues.valid_cells as f64 || n < 2 {
+            return 2.0;
+        }
+        let nf = n as f64;
+        let cov = scr - sc * sr / nf;
+        let var_c = scc - sc * sc / nf;
+        let var_r = srr - sr * sr / nf;
+        if !(var_c > 0.0 && var_r > 0.0) {
+            return 2.0;
+        }
+        let ncc = (cov / (var_c.sqrt() * var_r.sqrt())).clamp(-1.0, 1.0);
+        if ncc.is_finite() { 1.0 - ncc } else { 2.0 }
+    }
+
+    fn landmark_term(
+        &mut self,
+        map: &TrackerMap,
+        params: &TrackerParams,
+        cues: &PreparedCues,
+        pose: &Pose,
+    ) -> f64 {
+        let camera_from_world = pose.inverse();
+        let (mut weighted, mut weights) = (0.0, 0.0);
+        for det in &cues.detections {
+            let error = match self.project(map, det.landmark, pose, &camera_from_world) {
+                Some(uv) => f64::from(uv.distance(det.uv)) / self.diagonal_px,
+                None => params.missing_landmark_penalty,
+            };
+            weighted += det.score * error;
+            weights += det.score;
+        }
+        if weights > 0.0 {
+            weighted / weights
+        } else {
+            0.0
+        }
+    }
+
+    /// Where landmark `index` projects from `pose`: the same rule, order and tests as
+    /// [`bronchosim::labels::LandmarkSet::project`] (furthest visible sample first, ties by
+    /// sample index; range, near plane, lens validity, image bounds, wall occlusion), for one
+    /// landmark and reusing the sort buffer.
+    fn project(
+        &mut self,
+        map: &TrackerMap,
+        index: usize,
+        pose: &Pose,
+        camera_from_world: &Pose,
+    ) -> Option<Vec2> {
+        let lm = map.landmarks().landmarks.get(index)?;
+        let camera = &self.frame_camera;
+        let (near, far) = (camera.near_mm as f32, camera.far_mm as f32);
+        let eye = pose.translation_mm;
+        self.order.clear();
+        self.order.extend(
+            lm.samples_mm
+                .iter()
+                .enumerate()
+                .map(|(i, p)| (p.distance(eye), i)),
+        );
+        self.order
+            .sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        let bvh = &map.scene().bvh;
+        for &(distance_mm, i) in &self.order {
+            if distance_mm > far {
+                continue;
+            }
+            let p_world = lm.samples_mm[i];
+            let p_camera = camera_from_world.transform_point(p_world);
+            if p_camera.z < near {
+                continue;
+            }
+            let Some(uv) = self.frame_lens.project(p_camera) else {
+                continue;
+            };
+            if !Lens::in_image(uv, camera.width, camera.height) {
+                continue;
+            }
+            let dir = (p_world - eye) / distance_mm.max(f32::MIN_POSITIVE);
+            if bvh.occluded(eye, dir, distance_mm * (1.0 - 1e-4)) {
+                continue;
+            }
+            return Some(uv);
+        }
+        None
+    }
+}
+
+/// The centerline term for `pose` over the candidate `branches` (the best of them), `None`
+/// when none has a segment.
+fn centerline_term(
+    map: &TrackerMap,
+    params: &TrackerParams,
+    branches: &[BranchId],
+    pose: &Pose,
+) -> Option<f64> {
+    let forward = pose.forward();
+    let mut best: Option<f64> = None;
+    for &id in branches {
+        let Some(hit) = map
+            .centerline(id)
+            .and_then(|c| c.nearest(pose.translation_mm))
+        else {
+            continue;
+        };
+        let sigma_d = f64::from(hit.radius_mm.max(0.05)) / 2.0;
+        let d = f64::from(hit.distance_mm);
+        let cos = f64::from(forward.dot(hit.tangent)).clamp(-1.0, 1.0);
+        let angle = cos.acos();
+        let cost = (d * d / (2.0 * sigma_d * sigma_d)
+            + angle * angle / (2.0 * SIGMA_ANGLE_RAD * SIGMA_ANGLE_RAD))
+            .min(params.centerline_cap);
+        if best.is_none_or(|b| cost < b) {
+            best = Some(cost);
+        }
+    }
+    best
+}
+
+/// The branches the centerline term considers around `branch`: itself, its parent and its
+/// children (see the module docs for why).
+pub fn centerline_branches(map: &TrackerMap, branch: BranchId, out: &mut Vec<BranchId>) {
+    out.clear();
+    let Some(b) = map.tree().branch(branch) else {
+        return;
+    };
+    out.push(branch);
+    out.extend(b.parent);
+    out.extend(b.children.iter().copied());
+}
+
+/// Unit vector helper for tests and re-initialisation: the camera pose at `eye_mm` facing along
+/// `forward`, rolled by `roll_rad` about the optical axis from the "down = posterior" frame.
+pub fn facing(eye_mm: Vec3, forward: Vec3, roll_rad: f32) -> Option<Pose> {
+    let reference = if forward.normalize_or_zero().dot(Vec3::Y).abs() > 0.9 {
+        Vec3::Z
+    } else {
+        Vec3::Y
+    };
+    let base = Pose::looking(eye_mm, forward, reference)?;
+    let roll = glam::Quat::from_rotation_z(roll_rad);
+    Some(Pose::new(base.rotation * roll, eye_mm))
+}

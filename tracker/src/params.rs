@@ -1,0 +1,304 @@
+//! The tracker's settings: the `[tracker]` section of a scenario.
+//!
+//! Every field has a default (see [`TrackerParams::default`] and the field docs), so a scenario
+//! names only what it changes; unknown fields are rejected so that a misspelt setting is an
+//! error rather than silently ignored. [`TrackerParams::validate`] checks every range and names
+//! the field, the value and what is allowed.
+
+use serde::{Deserialize, Serialize};
+
+/// Settings of the PANSv2 tracker ([`crate::tracker::Tracker`]).
+///
+/// The cost is `alpha_depth · L_depth + alpha_landmarks · L_landmark + alpha_centerline ·
+/// L_centerline` (see [`crate::cost`] for each term and its units); a term that is switched off
+/// or has no cue this frame is left out of the sum.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrackerParams {
+    /// Weight of the depth term `1 − NCC` (range 0..2). Default 1.
+    pub alpha_depth: f64,
+    /// Weight of the landmark term (score-weighted mean distance in image diagonals, range
+    /// 0..about 1). Default 2: a landmark 5 % of the diagonal off costs as much as an NCC
+    /// drop of 0.1.
+    pub alpha_landmarks: f64,
+    /// Weight of the centerline term (negative log of the paper's Gaussian product: 0.5 at
+    /// `d = r/2` or at 30° off the branch axis). Default 0.02: a weak prior that keeps the
+    /// estimate in the lumen without pulling a scope that really is off-axis onto the axis.
+    pub alpha_centerline: f64,
+    /// Use the depth term. Default true.
+    pub use_depth: bool,
+    /// Use the landmark term. Default true.
+    pub use_landmarks: bool,
+    /// Use the centerline term. Default true.
+    pub use_centerline: bool,
+    /// Re-initialise automatically after a failure (PANSv2's module). Default true.
+    pub reinit: bool,
+    /// Failure threshold on the final cost (the paper's τ): a frame whose optimised cost is
+    /// above it is failed. Default 0.35, chosen from the costs measured on perfect and on
+    /// teleported estimates (see [`crate::tracker`]).
+    pub tau: f64,
+    /// Columns of the depth grid the cost renders and compares (1..=256). Default 24, chosen
+    /// by measurement (see [`crate::cost`]).
+    pub cost_width: u32,
+    /// Rows of that grid (1..=256). Default 24.
+    pub cost_height: u32,
+    /// Frames over which landmark detections vote for the branch-level location (1..=100).
+    /// Default 5.
+    pub vote_window: usize,
+    /// Detections with a lower score are ignored by the cost and the vote (0..=1). Default 0.5.
+    pub min_landmark_score: f32,
+    /// Most cost evaluations of one Powell search (≥ 10). Default 120.
+    pub max_evaluations: usize,
+    /// Powell's relative step tolerance (scipy's `xtol`; > 0 and < 1). Default 1e-3: line
+    /// searches stop at about 10 % of their step, far finer than the 5 mm success bound.
+    pub xtol: f64,
+    /// Powell's cost decrease that ends a search (scipy's `ftol`; > 0 and < 1). Powell
+    /// minimises `cost + 1`, so this is in effect an *absolute* tolerance on the cost (scipy's
+    /// rule is relative, which near a perfect fit, cost ≈ 0, would never stop). Default 2e-4.
+    pub ftol: f64,
+    /// Absolute floor of each Powell line search's step tolerance, in increment units (mm, or
+    /// lever units of 0.1°·10 mm; [`crate::powell::PowellOptions::line_abs_tol`]; ≥ 0 and
+    /// finite). Default 0.02: a fiftieth of a millimetre, far below the 5 mm success bound;
+    /// scipy's 1e-11 spends dozens of evaluations on a coordinate that needs no change.
+    pub line_tol: f64,
+    /// Start each search from the better (by cost) of the previous estimate and a
+    /// constant-velocity prediction from the last two estimates. Default true.
+    pub motion_model: bool,
+    /// Rotation lever of the pose increment, mm ([`crate::increment`]; > 0). Default 10.
+    pub lever_mm: f64,
+    /// Landmark distance charged for a detected branch that the candidate pose cannot see, in
+    /// image diagonals (0..=2). Default 0.5.
+    pub missing_landmark_penalty: f64,
+    /// Cap on the centerline term (> 0): beyond it the prior no longer grows, so a wrong vote
+    /// cannot dominate the image terms. Default 8 (`d = 2r`).
+    pub centerline_cap: f64,
+    /// Roll hypotheses tried per position on re-initialisation (1..=36). Default 8 (45° apart).
+    pub reinit_rolls: usize,
+    /// Positions along the voted branch tried on re-initialisation (1..=9), spread evenly
+    /// around its middle (the paper uses the middle alone: 1). Default 3 (at 25, 50, 75 %).
+    pub reinit_positions: usize,
+    /// Hypotheses (best by their starting cost) refined by Powell on re-initialisation
+    /// (1..=`reinit_rolls · reinit_positions`). Default 2.
+    pub reinit_refine: usize,
+}
+
+impl Default for TrackerParams {
+    fn default() -> Self {
+        Self {
+            alpha_depth: 1.0,
+            alpha_landmarks: 2.0,
+            alpha_centerline: 0.02,
+            use_depth: true,
+            use_landmarks: true,
+            use_centerline: true,
+            reinit: true,
+            tau: 0.35,
+            cost_width: 24,
+            cost_height: 24,
+            vote_window: 5,
+            min_landmark_score: 0.5,
+            max_evaluations: 120,
+            xtol: 1e-3,
+            ftol: 2e-4,
+            line_tol: 0.02,
+            motion_model: true,
+            lever_mm: 10.0,
+            missing_landmark_penalty: 0.5,
+            centerline_cap: 8.0,
+            reinit_rolls: 8,
+            reinit_positions: 3,
+            reinit_refine: 2,
+        }
+    }
+}
+
+/// A [`TrackerParams`] field outside its range.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("invalid tracker parameter `{field}` = {value}: allowed {allowed}")]
+pub struct TrackerParamError {
+    /// The field of [`TrackerParams`].
+    pub field: &'static str,
+    /// The rejected value, as written.
+    pub value: String,
+    /// What is allowed.
+    pub allowed: &'static str,
+}
+
+fn check(
+    ok: bool,
+    field: &'static str,
+    value: impl ToString,
+    allowed: &'static str,
+) -> Result<(), TrackerParamError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(TrackerParamError {
+            field,
+            value: value.to_string(),
+            allowed,
+        })
+    }
+}
+
+fn weight(field: &'static str, value: f64) -> Result<(), TrackerParamError> {
+    check(
+        value.is_finite() && value >= 0.0,
+        field,
+        value,
+        "a finite weight >= 0",
+    )
+}
+
+impl TrackerParams {
+    /// Checks every field against the range in its doc.
+    pub fn validate(&self) -> Result<(), TrackerParamError> {
+        weight("alpha_depth", self.alpha_depth)?;
+        weight("alpha_landmarks", self.alpha_landmarks)?;
+        weight("alpha_centerline", self.alpha_centerline)?;
+        check(
+            self.tau.is_finite() && self.tau > 0.0,
+            "tau",
+            self.tau,
+            "a finite threshold > 0",
+        )?;
+        check(
+            (1..=256).contains(&self.cost_width),
+            "cost_width",
+            self.cost_width,
+            "1..=256 pixels",
+        )?;
+        check(
+            (1..=256).contains(&self.cost_height),
+            "cost_height",
+            self.cost_height,
+            "1..=256 pixels",
+        )?;
+        check(
+            (1..=100).contains(&self.vote_window),
+            "vote_window",
+            self.vote_window,
+            "1..=100 frames",
+        )?;
+        check(
+            (0.0..=1.0).contains(&self.min_landmark_score),
+            "min_landmark_score",
+            self.min_landmark_score,
+            "0..=1",
+        )?;
+        check(
+            self.max_evaluations >= 10,
+            "max_evaluations",
+            self.max_evaluations,
+            ">= 10 (one Powell sweep over 6 coordinates needs several per line search)",
+        )?;
+        check(
+            self.xtol > 0.0 && self.xtol < 1.0,
+            "xtol",
+            self.xtol,
+            "> 0 and < 1",
+        )?;
+        check(
+            self.ftol > 0.0 && self.ftol < 1.0,
+            "ftol",
+            self.ftol,
+            "> 0 and < 1",
+        )?;
+        check(
+            self.line_tol.is_finite() && self.line_tol >= 0.0,
+            "line_tol",
+            self.line_tol,
+            "a finite tolerance >= 0",
+        )?;
+        check(
+            self.lever_mm.is_finite() && self.lever_mm > 0.0,
+            "lever_mm",
+            self.lever_mm,
+            "a finite length > 0 mm",
+        )?;
+        check(
+            (0.0..=2.0).contains(&self.missing_landmark_penalty),
+            "missing_landmark_penalty",
+            self.missing_landmark_penalty,
+            "0..=2 image diagonals",
+        )?;
+        check(
+            self.centerline_cap.is_finite() && self.centerline_cap > 0.0,
+            "centerline_cap",
+            self.centerline_cap,
+            "a finite value > 0",
+        )?;
+        check(
+            (1..=36).contains(&self.reinit_rolls),
+            "reinit_rolls",
+            self.reinit_rolls,
+            "1..=36",
+        )?;
+        check(
+            (1..=9).contains(&self.reinit_positions),
+            "reinit_positions",
+            self.reinit_positions,
+            "1..=9",
+        )?;
+        check(
+            self.reinit_refine >= 1
+                && self.reinit_refine <= self.reinit_rolls * self.reinit_positions,
+            "reinit_refine",
+            self.reinit_refine,
+            "1..=reinit_rolls·reinit_positions",
+        )?;
+        check(
+            self.use_depth || self.use_landmarks || self.use_centerline,
+            "use_depth",
+            "false (with use_landmarks and use_centerline false)",
+            "at least one of use_depth, use_landmarks, use_centerline true",
+        )?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_validate_and_round_trip_through_json() {
+        let p = TrackerParams::default();
+        p.validate().expect("defaults are valid");
+        let text = serde_json::to_string(&p).expect("serialises");
+        let back: TrackerParams = serde_json::from_str(&text).expect("parses");
+        assert_eq!(back, p);
+        let partial: TrackerParams = serde_json::from_str(r#"{"tau": 0.5}"#).expect("partial");
+        assert_eq!(partial.tau, 0.5);
+        assert_eq!(partial.cost_width, p.cost_width);
+    }
+
+    #[test]
+    fn unknown_fields_and_out_of_range_values_are_named() {
+        let err = serde_json::from_str::<TrackerParams>(r#"{"taux": 0.5}"#).expect_err("unknown");
+        assert!(err.to_string().contains("taux"), "{err}");
+        type Spoil = fn(&mut TrackerParams);
+        let cases: [(&str, Spoil); 6] = [
+            ("tau", |p| p.tau = f64::NAN),
+            ("cost_width", |p| p.cost_width = 0),
+            ("alpha_depth", |p| p.alpha_depth = -1.0),
+            ("min_landmark_score", |p| p.min_landmark_score = 1.5),
+            ("vote_window", |p| p.vote_window = 0),
+            ("reinit_refine", |p| p.reinit_refine = 100),
+        ];
+        for (field, spoil) in cases {
+            let mut p = TrackerParams::default();
+            spoil(&mut p);
+            let err = p.validate().expect_err(field);
+            assert_eq!(err.field, field);
+            assert!(err.to_string().contains(field), "{err}");
+        }
+        let none = TrackerParams {
+            use_depth: false,
+            use_landmarks: false,
+            use_centerline: false,
+            ..TrackerParams::default()
+        };
+        assert!(none.validate().is_err());
+    }
+}

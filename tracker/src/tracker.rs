@@ -1,0 +1,333 @@
+//! The per-frame PANSv2 tracker: Powell from the previous estimate, branch voting, failure
+//! detection and automatic re-initialisation.
+//!
+//! Each [`Tracker::track`] call:
+//! 1. resamples the frame's cues for the cost ([`CostModel::prepare`]); with no usable cue at
+//!    all (cues `None`, a depth cue of holes and no usable detection) the frame is **failed**,
+//!    the pose is held, and the tracker is marked lost;
+//! 2. adds the frame's branch-level location to the voting window ([`crate::voting`]); the
+//!    window's winner is the branch of the centerline term (without a vote: the branch nearest
+//!    the previous estimate);
+//! 3. minimises the cost with Powell over a pose increment around the previous estimate
+//!    ([`crate::increment`]), at most `max_evaluations` evaluations;
+//! 4. when the final cost is above `tau` (the paper's failure test), or the tracker was lost,
+//!    and the vote names a branch, **re-initialises**: poses at `reinit_positions` points along
+//!    the voted branch's centerline (the paper takes its centre only), facing along it, at
+//!    `reinit_rolls` rolls each, are scored once; the `reinit_refine` best are refined by Powell;
+//!    the lowest cost of all (the plain search included) wins, and `reinit` is reported when a
+//!    hypothesis won;
+//! 5. the frame is failed when the winning cost is above `tau`, and the tracker is then lost.
+//!
+//! The tracker sees only the [`TrackerMap`] (a loaded airway), the frame camera, the initial pose
+//! and the cues.
+//!
+//! Figures (`cargo bench -p bronchosim-tracker --bench track`; 256×256 frames, perfect cues,
+//! 60-frame flight trachea → RMB → RIB, one thread): see `docs/benchmarks.md`.
+
+use bronchosim::anatomy::BranchId;
+use bronchosim::camera::{Camera, CameraError};
+use bronchosim::pose::Pose;
+use bronchosim::render::RenderError;
+
+use crate::cost::{CostModel, CostTerms, PreparedCues, centerline_branches, facing};
+use crate::cues::Cues;
+use crate::increment::PoseIncrement;
+use crate::map::TrackerMap;
+use crate::params::{TrackerParamError, TrackerParams};
+use crate::powell::{PowellOptions, minimize};
+use crate::voting::{BranchVoter, locate};
+
+/// Why a tracker or its map could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum TrackerError {
+    /// A parameter is out of range.
+    #[error(transparent)]
+    Params(#[from] TrackerParamError),
+    /// The frame camera (or its cost-grid scaling) is invalid.
+    #[error(transparent)]
+    Camera(#[from] CameraError),
+    /// The render scene could not be built from the airway mesh.
+    #[error(transparent)]
+    Render(#[from] RenderError),
+    /// The airway has no mesh triangles: the depth term has nothing to render.
+    #[error("the airway mesh has no triangles: the tracker needs the lumen surface to render")]
+    EmptyMesh,
+    /// The initial pose has a non-finite component.
+    #[error("initial pose is not finite: every rotation and translation component must be finite")]
+    InitialPose,
+}
+
+/// What the tracker says about one frame.
+#[derive(Clone, Debug)]
+pub struct FrameEstimate {
+    /// The estimated pose (held from the previous frame when the frame had no usable cue).
+    pub world_from_camera: Pose,
+    /// The final cost; `+∞` when no cost could be evaluated.
+    pub cost: f64,
+    /// Whether the frame failed: no usable cue, or a final cost above `tau`.
+    pub failed: bool,
+    /// Whether a re-initialisation hypothesis gave this frame's pose.
+    pub reinit: bool,
+    /// The branch-level location voted over the window, by name.
+    pub branch_voted: Option<String>,
+    /// Cost evaluations made for this frame.
+    pub evaluations: usize,
+    /// The unweighted terms at the final pose.
+    pub terms: CostTerms,
+}
+
+/// The best pose a search found.
+#[derive(Clone, Copy, Debug)]
+struct Found {
+    pose: Pose,
+    cost: f64,
+    terms: CostTerms,
+}
+
+/// A PANSv2 tracker over one map, for one frame camera.
+#[derive(Clone, Debug)]
+pub struct Tracker<'m> {
+    map: &'m TrackerMap,
+    params: TrackerParams,
+    model: CostModel,
+    estimate: Pose,
+    voter: BranchVoter,
+    lost: bool,
+    /// The estimate before `estimate`, when both came from successful frames in a row.
+    before: Option<Pose>,
+    branches: Vec<BranchId>,
+}
+
+impl<'m> Tracker<'m> {
+    /// A tracker starting from `initial` (`world_from_camera` of the first frame), for frames
+    /// of `frame_camera` (detections are in its pixels).
+    pub fn new(
+        map: &'m TrackerMap,
+        frame_camera: &Camera,
+        params: &TrackerParams,
+        initial: Pose,
+    ) -> Result<Self, TrackerError> {
+        params.validate()?;
+        if !(initial.rotation.is_finite() && initial.translation_mm.is_finite()) {
+            return Err(TrackerError::InitialPose);
+        }
+        Ok(Self {
+            map,
+            params: params.clone(),
+            model: CostModel::new(frame_camera, params)?,
+            estimate: initial,
+            voter: BranchVoter::new(params.vote_window),
+            lost: false,
+            before: None,
+            branches: Vec::new(),
+        })
+    }
+
+    /// The current estimate.
+    pub fn estimate(&self) -> Pose {
+        self.estimate
+    }
+
+    /// Whether the last frame failed (the next good frame then tries re-initialisation).
+    pub fn is_lost(&self) -> bool {
+        self.lost
+    }
+
+    /// Replaces the estimate (e.g. a manual re-registration); the tracker is no longer lost.
+    pub fn set_estimate(&mut self, world_from_camera: Pose) {
+        self.estimate = world_from_camera;
+        self.lost = false;
+        self.before = None;
+    }
+
+    /// The cost of `pose` for `cues`, with the centerline term around `branch` (none: no
+    /// centerline term). For diagnostics and tests; changes no tracking state.
+    pub fn cost_at(
+        &mut self,
+        cues: &Cues,
+        pose: &Pose,
+        branch: Option<BranchId>,
+    ) -> (f64, CostTerms) {
+        let prepared = self.model.prepare(self.map, &self.params, cues);
+        let mut branches = Vec::new();
+        if let Some(b) = branch.filter(|_| self.params.use_centerline) {
+            centerline_branches(self.map, b, &mut branches);
+        }
+        self.model
+            .evaluate(self.map, &self.params, &prepared, &branches, pose)
+    }
+
+    /// Tracks one frame (see the module docs). `None` cues (the cue source failed) give a failed
+    /// frame with the pose held; the next frame goes on.
+    pub fn track(&mut self, cues: Option<&Cues>) -> FrameEstimate {
+        let evaluations_before = self.model.evaluations();
+        let prepared = cues
+            .map(|c| self.model.prepare(self.map, &self.params, c))
+            .unwrap_or_default();
+        let vote = if prepared.detection_count() > 0 {
+            locate(self.map, prepared.detections())
+        } else {
+            None
+        };
+        self.voter.push(vote);
+        let voted = self.voter.winner();
+        let branch_voted = voted
+            .and_then(|b| self.map.branch_name(b))
+            .map(str::to_owned);
+        let centerline_usable = self.params.use_centerline;
+        if !(prepared.has_depth() || prepared.detection_count() > 0) {
+            self.lost = true;
+            self.before = None;
+            return FrameEstimate {
+                world_from_camera: self.estimate,
+                cost: f64::INFINITY,
+                failed: true,
+                reinit: false,
+                branch_voted,
+                evaluations: 0,
+                terms: CostTerms::default(),
+            };
+        }
+        let hint = voted.or_else(|| self.map.nearest_branch(self.estimate.translation_mm));
+        self.branches.clear();
+        if let Some(b) = hint.filter(|_| centerline_usable) {
+            centerline_branches(self.map, b, &mut self.branches);
+        }
+        let start = self.start(&prepared);
+        let mut best = self.search(&prepared, &start);
+        let mut reinit = false;
+        if self.params.reinit
+            && (self.lost || !(best.is_some_and(|b| b.cost <= self.params.tau)))
+            && let Some(branch) = voted
+            && let Some(found) = self.reinitialise(&prepared, branch)
+            && best.is_none_or(|b| found.cost < b.cost)
+        {
+            best = Some(found);
+            reinit = true;
+        }
+        let evaluations = self.model.evaluations() - evaluations_before;
+        let Some(best) = best else {
+            self.lost = true;
+            self.before = None;
+            return FrameEstimate {
+                world_from_camera: self.estimate,
+                cost: f64::INFINITY,
+                failed: true,
+                reinit: false,
+                branch_voted,
+                evaluations,
+                terms: CostTerms::default(),
+            };
+        };
+        let failed = best.cost.is_nan() || best.cost > self.params.tau;
+        self.lost = failed;
+        self.before = (!failed && !reinit).then_some(self.estimate);
+        self.estimate = best.pose;
+        FrameEstimate {
+            world_from_camera: best.pose,
+            cost: best.cost,
+            failed,
+            reinit,
+            branch_voted,
+            evaluations,
+            terms: best.terms,
+        }
+    }
+
+    /// Where this frame's search starts: the previous estimate, or (with the motion model) the
+    /// constant-velocity prediction when it costs less.
+    fn start(&mut self, cues: &PreparedCues) -> Pose {
+        let Some(before) = self.before.filter(|_| self.params.motion_model) else {
+            return self.estimate;
+        };
+        // The last motion in the camera frame, applied once more.
+        let step = before.inverse().compose(&self.estimate);
+        let predicted = self.estimate.compose(&step);
+        let (map, params, branches) = (self.map, &self.params, &self.branches);
+        let (held, _) = self
+            .model
+            .evaluate(map, params, cues, branches, &self.estimate);
+        let (moved, _) = self.model.evaluate(map, params, cues, branches, &predicted);
+        if moved < held {
+            predicted
+        } else {
+            self.estimate
+        }
+    }
+
+    /// Powell from `start`; the lowest cost seen. `None` when `start` cannot be charted.
+    fn search(&mut self, cues: &PreparedCues, start: &Pose) -> Option<Found> {
+        let chart = PoseIncrement::new(start, self.params.lever_mm).ok()?;
+        let options = PowellOptions {
+            xtol: self.params.xtol,
+            ftol: self.params.ftol,
+            maxiter: None,
+            maxfev: Some(self.params.max_evaluations),
+            reevaluate_line_start: false,
+            line_abs_tol: self.params.line_tol,
+        };
+        let (map, params, branches) = (self.map, &self.params, &self.branches);
+        let model = &mut self.model;
+        let mut best: Option<Found> = None;
+        let result = minimize(
+            |x: &[f64; 6]| {
+                let pose = chart.candidate(x);
+                let (cost, terms) = model.evaluate(map, params, cues, branches, &pose);
+                if best.is_none_or(|b| cost < b.cost) {
+                    best = Some(Found { pose, cost, terms });
+                }
+                // +1 turns scipy's relative stop rule into an absolute one (see `ftol`).
+                cost + 1.0
+            },
+            [0.0; 6],
+            &options,
+        );
+        result.ok()?;
+        best.filter(|b| b.cost.is_finite())
+    }
+
+    /// Re-initialisation hypotheses along `branch` (see the module docs); the best refined one.
+    fn reinitialise(&mut self, cues: &PreparedCues, branch: BranchId) -> Option<Found> {
+        let map = self.map;
+        let centerline = map.centerline(branch)?;
+        centerline_branches(map, branch, &mut self.branches);
+        if !self.params.use_centerline {
+            self.branches.clear();
+        }
+        let (positions, rolls) = (self.params.reinit_positions, self.params.reinit_rolls);
+        let mut scored: Vec<(f64, usize, Pose)> = Vec::with_capacity(positions * rolls);
+        for k in 0..positions {
+            let fraction = if positions == 1 {
+                0.5
+            } else {
+                0.25 + 0.5 * k as f32 / (positions - 1) as f32
+            };
+            let Some((eye_mm, tangent)) = centerline.at_fraction(fraction) else {
+                continue;
+            };
+            for r in 0..rolls {
+                let roll_rad = std::f32::consts::TAU * r as f32 / rolls as f32;
+                let Some(pose) = facing(eye_mm, tangent, roll_rad) else {
+                    continue;
+                };
+                let (cost, _) = self
+                    .model
+                    .evaluate(map, &self.params, cues, &self.branches, &pose);
+                scored.push((cost, scored.len(), pose));
+            }
+        }
+        scored.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let mut best: Option<Found> = None;
+        for &(_, _, pose) in scored.iter().take(self.params.reinit_refine) {
+            if let Some(found) = self.search(cues, &pose)
+                && best.is_none_or(|b| found.cost < b.cost)
+            {
+                best = Some(found);
+            }
+        }
+        best
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,221 @@
+//! Tracker tests on a grown adult airway (coarse mesh) with perfect cues: the cost's minimum at
+//! the truth, a clean flight, recovery after a teleport, and bad cues that must not panic.
+
+use bronchosim::camera::Camera;
+use bronchosim::pose::Pose;
+use glam::{Quat, Vec3};
+use rand::Rng;
+
+use super::*;
+use crate::cues::{DepthCue, DepthKind, LandmarkDetection};
+use crate::metrics::pose_error;
+use crate::testkit::{flight, map, perfect_cues};
+use crate::voting::locate;
+
+/// Frames of the tests: the real lens at 64×64, so the cues are cheap in dev builds (the bench
+/// runs 256×256).
+fn frame_camera() -> Camera {
+    Camera::default_bronchoscope()
+        .scaled(64, 64)
+        .expect("valid camera")
+}
+
+/// Test settings: the defaults with a smaller grid and budget so a closed loop stays within a
+/// few seconds in dev builds.
+fn test_params() -> TrackerParams {
+    TrackerParams {
+        cost_width: 16,
+        cost_height: 16,
+        max_evaluations: 80,
+        ..TrackerParams::default()
+    }
+}
+
+#[test]
+fn cost_at_truth_is_below_every_random_perturbation() {
+    let camera = frame_camera();
+    let params = TrackerParams::default();
+    let poses = flight(40, 1.5, 30.0);
+    let mut rng = bronchosim::seed::stream(1, "tracker.test.perturb", 0);
+    for &k in &[0usize, 20, 39] {
+        let truth = poses[k];
+        let cues = perfect_cues(&camera, &truth);
+        let mut tracker = Tracker::new(map(), &camera, &params, truth).expect("tracker");
+        let branch = map().nearest_branch(truth.translation_mm);
+        let (at_truth, terms) = tracker.cost_at(&cues, &truth, branch);
+        // Not exactly 0: the cue is box-averaged over each grid cell, the render point-sampled.
+        assert!(terms.depth.is_some_and(|d| d < 0.02), "{terms:?}");
+        assert!(terms.landmarks.is_some_and(|l| l == 0.0), "{terms:?}");
+        for _ in 0..100 {
+            // 1–4 mm and 1–6° in random directions: perturbations a tracker must tell apart.
+            let dir = Vec3::new(rng.random(), rng.random(), rng.random()) * 2.0 - 1.0;
+            let axis = Vec3::new(rng.random(), rng.random(), rng.random()) * 2.0 - 1.0;
+            let shift_mm = rng.random_range(1.0..4.0f32);
+            let angle_rad = rng.random_range(1.0..6.0f32).to_radians();
+            let perturbed = Pose::new(
+                Quat::from_axis_angle(axis.normalize_or(Vec3::X), angle_rad) * truth.rotation,
+                truth.translation_mm + dir.normalize_or(Vec3::Z) * shift_mm,
+            );
+            let (cost, _) = tracker.cost_at(&cues, &perturbed, branch);
+            assert!(
+                cost > at_truth,
+                "frame {k}: perturbed cost {cost} <= {at_truth} at the truth ({shift_mm} mm, {angle_rad} rad)"
+            );
+        }
+    }
+}
+
+#[test]
+fn clean_flight_with_perfect_cues_tracks_within_5_mm() {
+    let camera = frame_camera();
+    let params = test_params();
+    let poses = flight(40, 1.5, 30.0);
+    let mut tracker = Tracker::new(map(), &camera, &params, poses[0]).expect("tracker");
+    let mut worst: f64 = 0.0;
+    for (k, truth) in poses.iter().enumerate() {
+        let est = tracker.track(Some(&perfect_cues(&camera, truth)));
+        let (error_mm, angle_deg) = pose_error(truth, &est.world_from_camera);
+        if std::env::var_os("TRACK_DEBUG").is_some() {
+            eprintln!(
+                "{k} err {error_mm:.2} mm {angle_deg:.1} deg cost {:.3} ev {} {:?} {:?}",
+                est.cost, est.evaluations, est.branch_voted, est.terms
+            );
+        }
+        assert!(
+            error_mm < 5.0,
+            "frame {k}: {error_mm} mm, {angle_deg} deg, {est:?}"
+        );
+        assert!(!est.failed, "frame {k}: {est:?}");
+        worst = worst.max(error_mm);
+    }
+    assert!(worst < 5.0);
+}
+
+#[test]
+fn teleported_estimate_recovers_within_15_frames() {
+    let camera = frame_camera();
+    let params = test_params();
+    let poses = flight(40, 1.5, 30.0);
+    let mut tracker = Tracker::new(map(), &camera, &params, poses[0]).expect("tracker");
+    for truth in &poses[..5] {
+        tracker.track(Some(&perfect_cues(&camera, truth)));
+    }
+    // Teleport the estimate into the left main bronchus, facing back up.
+    let lmb = map()
+        .centerline(map().branch_id("LMB").expect("LMB"))
+        .expect("centerline");
+    let (eye, tangent) = lmb.at_fraction(0.5).expect("point");
+    tracker.set_estimate(crate::cost::facing(eye, -tangent, 1.0).expect("pose"));
+    let mut recovered_at = None;
+    let mut any_reinit = false;
+    for (k, truth) in poses[5..].iter().enumerate() {
+        let est = tracker.track(Some(&perfect_cues(&camera, truth)));
+        any_reinit |= est.reinit;
+        let (error_mm, _) = pose_error(truth, &est.world_from_camera);
+        if error_mm < 5.0 && recovered_at.is_none() {
+            recovered_at = Some(k);
+        }
+        if k >= 15 {
+            break;
+        }
+    }
+    assert!(any_reinit, "recovery should come from a re-initialisation");
+    assert!(
+        recovered_at.is_some_and(|k| k < 15),
+        "recovered at {recovered_at:?}"
+    );
+}
+
+#[test]
+fn bad_cues_fail_the_frame_without_panicking_and_tracking_goes_on() {
+    let camera = frame_camera();
+    let params = test_params();
+    let poses = flight(8, 1.5, 30.0);
+    let mut tracker = Tracker::new(map(), &camera, &params, poses[0]).expect("tracker");
+    let good = tracker.track(Some(&perfect_cues(&camera, &poses[0])));
+    assert!(!good.failed, "{good:?}");
+    let nan_depth = Cues {
+        depth: Some(DepthCue {
+            width: 64,
+            height: 64,
+            values: vec![f32::NAN; 64 * 64],
+            kind: DepthKind::Disparity,
+        }),
+        landmarks: Vec::new(),
+    };
+    let wrong_size = Cues {
+        depth: Some(DepthCue {
+            width: 64,
+            height: 64,
+            values: vec![1.0; 10],
+            kind: DepthKind::Relative,
+        }),
+        landmarks: vec![LandmarkDetection {
+            branch: "NoSuchBranch".into(),
+            score: f32::NAN,
+            u: f32::INFINITY,
+            v: 0.0,
+        }],
+    };
+    let held = tracker.estimate();
+    for cues in [
+        None,
+        Some(&nan_depth),
+        Some(&Cues::default()),
+        Some(&wrong_size),
+    ] {
+        let est = tracker.track(cues);
+        assert!(est.failed, "{est:?}");
+        assert_eq!(est.world_from_camera, held);
+        assert_eq!(est.evaluations, 0);
+    }
+    // NaN inside an otherwise good depth cue is a hole, not a failure.
+    let mut holey = perfect_cues(&camera, &poses[1]);
+    if let Some(d) = holey.depth.as_mut() {
+        for v in d.values.iter_mut().step_by(7) {
+            *v = f32::NAN;
+        }
+    }
+    let est = tracker.track(Some(&holey));
+    assert!(!est.failed, "{est:?}");
+    let (error_mm, _) = pose_error(&poses[1], &est.world_from_camera);
+    assert!(error_mm < 5.0, "{error_mm} mm");
+}
+
+#[test]
+fn voting_places_the_camera_in_the_common_ancestor_of_what_it_sees() {
+    let m = map();
+    let idx = |n: &str| m.landmark_index(n).expect(n);
+    let id = |n: &str| m.branch_id(n).expect(n);
+    let at = |d: &[(&str, f64)]| locate(m, d.iter().map(|&(n, s)| (idx(n), s))).map(|v| v.branch);
+    assert_eq!(
+        at(&[("Trachea", 1.0), ("RMB", 1.0), ("LMB", 1.0)]),
+        Some(id("Trachea"))
+    );
+    assert_eq!(at(&[("RMB", 1.0), ("LMB", 1.0)]), Some(id("Trachea")));
+    assert_eq!(at(&[("RUL", 1.0), ("RIB", 1.0)]), Some(id("RMB")));
+    assert_eq!(at(&[("RIB", 0.9)]), Some(id("RIB")));
+    // A weak false alarm on the left does not lift the location out of the right lung.
+    assert_eq!(
+        at(&[("RMB", 1.0), ("RUL", 1.0), ("RIB", 1.0), ("LB6", 0.3)]),
+        Some(id("RMB"))
+    );
+    assert_eq!(at(&[]), None);
+
+    let mut voter = BranchVoter::new(3);
+    let vote = |n: &str| locate(m, [(idx(n), 1.0)]);
+    voter.push(vote("RMB"));
+    voter.push(vote("RMB"));
+    voter.push(vote("LMB"));
+    assert_eq!(voter.winner(), Some(id("RMB")));
+    voter.push(vote("LMB"));
+    assert_eq!(
+        voter.winner(),
+        Some(id("LMB")),
+        "the oldest RMB vote left the window"
+    );
+    voter.push(None);
+    voter.push(None);
+    voter.push(None);
+    assert_eq!(voter.winner(), None, "an empty window names nothing");
+}
