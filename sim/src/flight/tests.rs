@@ -562,3 +562,129 @@ fn bundled_scenarios_plan() {
         assert!(f.frame_count() > 10, "{}", path.display());
     }
 }
+
+#[test]
+fn looks_around_at_each_carina() {
+    let mut spec = route(&["Trachea", "RMB", "RIB", "RLL"]);
+    spec.start_mm = 70.0;
+    spec.insertion_speed_mm_per_s = 8.0;
+    spec.tremor_amplitude_mm = 0.0;
+    spec.centerline_offset_fraction = 0.0;
+    spec.roll_wander_deg = 0.0;
+    spec.look_around_s = 2.0;
+    spec.look_around_deg = 30.0;
+    let f = plan(airway(), &spec, 30.0, 1).expect("plans");
+    let samples = frames(&f);
+    assert_inside(&f, &samples, &spec);
+    // Holds: runs of frames with the same position, at least 1.5 s long.
+    let mut holds: Vec<(usize, usize)> = Vec::new();
+    let mut start = 0;
+    for i in 1..=samples.len() {
+        let same = i < samples.len()
+            && samples[i].world_from_camera.translation_mm
+                == samples[start].world_from_camera.translation_mm;
+        if !same {
+            if i - start >= 45 {
+                holds.push((start, i));
+            }
+            start = i;
+        }
+    }
+    // The carinas at the ends of the trachea, RMB and RIB are passed on the way to RLL (the
+    // last hold is the end of the route).
+    assert!(holds.len() >= 3, "{holds:?}");
+    for &(a, b) in &holds[..3] {
+        let swing = samples[a..b]
+            .iter()
+            .map(|s| s.world_from_camera.angle_to(&samples[a].world_from_camera))
+            .fold(0.0f32, f32::max)
+            .to_degrees();
+        assert!((swing - 30.0).abs() < 3.0, "a look-around swings {swing}°");
+        // It ends where it started.
+        let back = samples[b - 1]
+            .world_from_camera
+            .angle_to(&samples[a].world_from_camera)
+            .to_degrees();
+        assert!(back < 2.0, "{back}° off after the look-around");
+    }
+}
+
+#[test]
+fn roll_turns_the_image_about_the_optical_axis() {
+    let mut spec = route(&["Trachea", "RMB", "RIB"]);
+    spec.start_mm = 70.0;
+    spec.roll_wander_deg = 0.0;
+    let upright = plan(airway(), &spec, 15.0, 2).expect("plans");
+    spec.roll_deg = 90.0;
+    let rolled = plan(airway(), &spec, 15.0, 2).expect("plans");
+    for t in [0.0, 2.0, 5.0] {
+        let a = upright.sample(t).world_from_camera;
+        let b = rolled.sample(t).world_from_camera;
+        assert!(
+            a.forward().angle_between(b.forward()) < 1e-3,
+            "same view direction at {t}"
+        );
+        let down_a = a.transform_vector(Vec3::Y);
+        let down_b = b.transform_vector(Vec3::Y);
+        let angle = down_a.angle_between(down_b).to_degrees();
+        assert!((angle - 90.0).abs() < 0.5, "rolled by {angle}° at {t}");
+    }
+    // Roll 0 at the start of the trachea holds the image's down towards the patient's back
+    // (posterior, +y in LPS).
+    let down = upright
+        .sample(0.0)
+        .world_from_camera
+        .transform_vector(Vec3::Y);
+    assert!(down.y > 0.8, "image down is {down}");
+}
+
+#[test]
+fn tip_bend_is_limited() {
+    let mut spec = route(&["Trachea", "RMB", "RUL"]);
+    spec.start_mm = 80.0;
+    spec.tip_bend_max_deg = 20.0;
+    spec.look_ahead_mm = 30.0;
+    let f = plan(airway(), &spec, 15.0, 3).expect("plans");
+    let samples = frames(&f);
+    assert_inside(&f, &samples, &spec);
+    // The view stays near the local centerline direction: the bend limit plus the shaft's lag
+    // behind the centerline tangent at the sharp upper-lobe take-off.
+    for s in &samples {
+        let pose = s.world_from_camera;
+        let hit = airway()
+            .nearest_centerline(pose.translation_mm)
+            .expect("finite");
+        let angle = pose.forward().angle_between(hit.tangent).to_degrees();
+        assert!(
+            angle < 20.0 + 45.0,
+            "view {angle}° off the centerline at {}",
+            s.t_s
+        );
+    }
+    let max_angle = samples
+        .iter()
+        .map(|s| {
+            let pose = s.world_from_camera;
+            let hit = airway()
+                .nearest_centerline(pose.translation_mm)
+                .expect("finite");
+            pose.forward().angle_between(hit.tangent).to_degrees()
+        })
+        .fold(0.0f32, f32::max);
+    spec.tip_bend_max_deg = 90.0;
+    let free = plan(airway(), &spec, 15.0, 3).expect("plans");
+    let free_max = frames(&free)
+        .iter()
+        .map(|s| {
+            let pose = s.world_from_camera;
+            let hit = airway()
+                .nearest_centerline(pose.translation_mm)
+                .expect("finite");
+            pose.forward().angle_between(hit.tangent).to_degrees()
+        })
+        .fold(0.0f32, f32::max);
+    assert!(
+        free_max > max_angle + 5.0,
+        "limited {max_angle}°, free {free_max}°"
+    );
+}
