@@ -1,26 +1,5 @@
 //! The flight planner: a [`FlightSpec`] and an [`Airway`] become a continuous scope trajectory.
-//!
-//! How a flight is made:
-//! - **Legs.** A leg is a chain of branches from the first route branch (the trachea for a
-//!   survey) down to a target; its arc length `s` is the raw centerline arc length, summed over
-//!   the branches. Each branch's curve (see `curve.rs`) enters smoothly from its parent, so a leg
-//!   has no corners at carinas, and legs that share branches share those curves exactly.
-//! - **Timeline.** A state machine steps at [`TIMELINE_HZ`] through advances (insertion with a
-//!   smooth seeded speed variation and acceleration limits), retreats (withdrawals), and holds
-//!   (pauses, look-arounds at carinas, wall events, and a dwell at the carina where the scope
-//!   switches from one leg to another). Scripted events start at their `start_s`. The timeline
-//!   stores `(leg, s)` per step; [`Flight::sample`] interpolates `s` linearly between steps.
-//! - **Pose.** At `s` the camera sits on the curve plus a smooth seeded lateral offset (at most
-//!   `centerline_offset_fraction × radius`) plus tremor, both bounded so that the lens stays at
-//!   least [`WALL_MARGIN_MM`] from the wall: the curve vertices know their wall distance, and a
-//!   point closer to the curve than that distance cannot be outside the lumen. The optical axis
-//!   aims at the curve point `look_ahead_mm` ahead, bent at most `tip_bend_max_deg` from the
-//!   curve tangent (the shaft direction), then rolled by `roll_deg` plus a slow seeded wander.
-//! - **Breathing** moves the anatomy along its own centerline relative to the scope (the scope
-//!   is held by the airway, so the relative motion is mostly axial): the camera's place on the
-//!   static CT airway is `s − amplitude·sin(2π·rate/60·t)`, and
-//!   [`FlightSample::breathing_offset_mm`] is the resulting displacement of the anatomy at the
-//!   tip. Keeping the motion on the curve keeps the camera inside the lumen.
+//! The model is described in the module docs of [`crate::flight`].
 
 use std::collections::VecDeque;
 
@@ -328,6 +307,45 @@ fn smooth(x: f64) -> f64 {
 
 /// Plans a flight through `airway` at `fps` frames per second; every random choice comes from
 /// `seed`. Errors name the spec field at fault.
+///
+/// ```
+/// use bronchosim::airway::Airway;
+/// use bronchosim::anatomy::{AirwayTree, Branch, TreeParams};
+/// use bronchosim::flight::{FlightKind, FlightSpec, plan};
+/// use bronchosim::mesh::TriMesh;
+/// use glam::Vec3;
+///
+/// let branch = |id, name: &str, parent, children, generation, points_mm: Vec<Vec3>| Branch {
+///     id,
+///     name: Some(name.to_owned()),
+///     parent,
+///     children,
+///     generation,
+///     horsfield_order: 2 - generation,
+///     lobe: None,
+///     radii_mm: vec![8.0 - 2.0 * generation as f32; points_mm.len()],
+///     points_mm,
+/// };
+/// let tree = AirwayTree {
+///     seed: 1,
+///     params: TreeParams::adult(),
+///     branches: vec![
+///         branch(0, "Trachea", None, vec![1], 0, vec![Vec3::new(0.0, 0.0, 100.0), Vec3::ZERO]),
+///         branch(1, "RMB", Some(0), vec![], 1, vec![Vec3::ZERO, Vec3::new(-15.0, 0.0, -20.0)]),
+///     ],
+/// };
+/// // A centerline-only airway (no mesh): the planner takes each lumen as a tube.
+/// let airway = Airway::new(tree, TriMesh::default())?;
+/// let mut spec = FlightSpec::new(FlightKind::Route);
+/// spec.route = vec!["Trachea".to_owned(), "RMB".to_owned()];
+/// spec.start_mm = 80.0;
+/// let flight = plan(&airway, &spec, 15.0, 7)?;
+/// let last = flight.sample(flight.duration_s());
+/// assert_eq!(last.branch, 1);
+/// assert_eq!(flight.route_branches(), &[0, 1]);
+/// assert_eq!(flight.frame_count(), (flight.duration_s() * 15.0).ceil() as usize);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 pub fn plan(
     airway: &Airway,
     spec: &FlightSpec,
