@@ -9,7 +9,7 @@ use bronchosim::dataset::{FrameRecord, Manifest, PARTIAL_DIR, Shard, contact_she
 use bronchosim_scenarios::Scenario;
 use bronchosim_scenarios::generate::{GenerateOptions, generate};
 
-use crate::fixtures::{files, generation_scenario};
+use crate::fixtures::{bubble_window, files, generation_scenario};
 
 fn scenario(frames: u32) -> Scenario {
     bronchosim_scenarios::from_str(&generation_scenario(frames), "fixture.toml").expect("fixture")
@@ -89,7 +89,7 @@ fn shards_merge_into_the_unsharded_files() {
 
 #[test]
 fn refuses_a_non_empty_folder_and_bad_routes_write_nothing() {
-    let s = scenario(4);
+    let s = scenario(6);
     let root = tempfile::tempdir().expect("tempdir");
     let out = root.path().join("out");
     std::fs::create_dir_all(&out).expect("mkdir");
@@ -105,7 +105,7 @@ fn refuses_a_non_empty_folder_and_bad_routes_write_nothing() {
     generate(&s, &out, &forced, &|_| {}).expect("forced");
     assert_eq!(std::fs::read(out.join("notes.txt")).expect("kept"), b"mine");
 
-    let text = generation_scenario(4).replace(r#"["Trachea", "RMB", "RIB"]"#, r#"["Trachea", "LMB", "RIB"]"#);
+    let text = generation_scenario(6).replace(r#"["Trachea", "RMB", "RIB"]"#, r#"["Trachea", "LMB", "RIB"]"#);
     let bad = bronchosim_scenarios::from_str(&text, "bad.toml").expect("names are valid");
     let fresh = root.path().join("fresh");
     let err = generate(&bad, &fresh, &GenerateOptions::default(), &|_| {}).expect_err("route");
@@ -135,14 +135,14 @@ fn frames_follow_the_route_and_artifacts_mark_their_frames() {
         at = k;
     }
     assert!(at >= 1, "the flight never left the trachea");
-    // Bubbles at 0.2–0.6 s = frames 3..9 at 15 fps; noise everywhere.
     for r in &records {
         let t = r.t;
         let has = |k: &str| r.artifacts.iter().any(|a| a == k);
         // The same arithmetic as the schedule: active on [start, start + duration).
-        let bubbles = (0.2..0.2 + 0.4).contains(&t);
+        let (start, len) = bubble_window(24);
+        let bubbles = (start..start + len).contains(&t);
         assert_eq!(has("bubbles"), bubbles, "frame {} at {t}", r.index);
-        assert_eq!(has("noise"), t < 1.5, "frame {}", r.index);
+        assert_eq!(has("noise"), t < 0.9 * 1.6, "frame {}", r.index);
     }
     // Masks carry the bubble bit exactly on bubble frames.
     for r in &records {

@@ -620,7 +620,7 @@ fn write_shared_files(
     if wanted_airway && missing_airway {
         // `Airway::save` writes all three files (atomically); drop the ones not asked for.
         let tmp = dataset_dir.join(PARTIAL_DIR).join(format!("airway-{}", prefix.trim_end_matches('/')));
-        world.airway.save(&tmp)?;
+        world.airway.save(&tmp).map_err(SimulateError::from)?;
         for (file, name) in airway_files {
             let from = tmp.join(name);
             if files.contains(&file) {
