@@ -33,7 +33,7 @@
 //! branch), is left out of the sum and reported as `None` in [`CostTerms`].
 //!
 //! Grid size, measured (`cargo bench -p bronchosim-tracker --bench track`, 256×256 frames,
-//! perfect cues, one thread): see [`crate::tracker`] for the figures that set the default 24×24.
+//! perfect cues, one thread): see `docs/benchmarks.md` for the figures that set the default 16×16.
 
 use bronchosim::anatomy::BranchId;
 use bronchosim::camera::{Camera, Lens};

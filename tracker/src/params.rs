@@ -37,17 +37,18 @@ pub struct TrackerParams {
     /// above it is failed. Default 0.35, chosen from the costs measured on perfect and on
     /// teleported estimates (see [`crate::tracker`]).
     pub tau: f64,
-    /// Columns of the depth grid the cost renders and compares (1..=256). Default 24, chosen
+    /// Columns of the depth grid the cost renders and compares (1..=256). Default 16, chosen
     /// by measurement (see [`crate::cost`]).
     pub cost_width: u32,
-    /// Rows of that grid (1..=256). Default 24.
+    /// Rows of that grid (1..=256). Default 16.
     pub cost_height: u32,
     /// Frames over which landmark detections vote for the branch-level location (1..=100).
     /// Default 5.
     pub vote_window: usize,
     /// Detections with a lower score are ignored by the cost and the vote (0..=1). Default 0.5.
     pub min_landmark_score: f32,
-    /// Most cost evaluations of one Powell search (≥ 10). Default 120.
+    /// Most cost evaluations of one Powell search (≥ 10). Default 60, chosen by measurement
+    /// with the grid (see [`crate::cost`]).
     pub max_evaluations: usize,
     /// Powell's relative step tolerance (scipy's `xtol`; > 0 and < 1). Default 1e-3: line
     /// searches stop at about 10 % of their step, far finer than the 5 mm success bound.
@@ -93,11 +94,11 @@ impl Default for TrackerParams {
             use_centerline: true,
             reinit: true,
             tau: 0.35,
-            cost_width: 24,
-            cost_height: 24,
+            cost_width: 16,
+            cost_height: 16,
             vote_window: 5,
             min_landmark_score: 0.5,
-            max_evaluations: 120,
+            max_evaluations: 60,
             xtol: 1e-3,
             ftol: 2e-4,
             line_tol: 0.02,

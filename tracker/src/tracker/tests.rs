@@ -20,15 +20,9 @@ fn frame_camera() -> Camera {
         .expect("valid camera")
 }
 
-/// Test settings: the defaults with a smaller grid and budget so a closed loop stays within a
-/// few seconds in dev builds.
+/// The settings under test: the defaults.
 fn test_params() -> TrackerParams {
-    TrackerParams {
-        cost_width: 16,
-        cost_height: 16,
-        max_evaluations: 80,
-        ..TrackerParams::default()
-    }
+    TrackerParams::default()
 }
 
 #[test]
