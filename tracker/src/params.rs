@@ -34,8 +34,11 @@ pub struct TrackerParams {
     /// Re-initialise automatically after a failure (PANSv2's module). Default true.
     pub reinit: bool,
     /// Failure threshold on the final cost (the paper's τ): a frame whose optimised cost is
-    /// above it is failed. Default 0.35, chosen from the costs measured on perfect and on
-    /// teleported estimates (see [`crate::tracker`]).
+    /// above it is failed. Default 0.35: about four times the largest final cost measured while
+    /// tracking with perfect cues (≤ 0.09 over the unit tests' flights, re-initialised frames
+    /// included; 0.004–0.06 on ordinary frames), and below the cost of a view of the wrong
+    /// branch, where missed landmarks alone cost `alpha_landmarks · missing_landmark_penalty`
+    /// = 1. Noisy cues raise the cost at the truth; re-tune `tau` for them.
     pub tau: f64,
     /// Columns of the depth grid the cost renders and compares (1..=256). Default 16, chosen
     /// by measurement (see [`crate::cost`]).

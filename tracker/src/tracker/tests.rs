@@ -106,6 +106,12 @@ fn teleported_estimate_recovers_within_15_frames() {
         let est = tracker.track(Some(&perfect_cues(&camera, truth)));
         any_reinit |= est.reinit;
         let (error_mm, _) = pose_error(truth, &est.world_from_camera);
+        if std::env::var_os("TRACK_DEBUG").is_some() {
+            eprintln!(
+                "teleport {k}: {error_mm:.2} mm cost {:.3} reinit {} failed {} ev {} {:?}",
+                est.cost, est.reinit, est.failed, est.evaluations, est.terms
+            );
+        }
         if error_mm < 5.0 && recovered_at.is_none() {
             recovered_at = Some(k);
         }
