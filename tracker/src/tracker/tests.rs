@@ -20,15 +20,9 @@ fn frame_camera() -> Camera {
         .expect("valid camera")
 }
 
-/// Test settings: the defaults with a smaller grid and budget so a closed loop stays within a
-/// few seconds in dev builds.
+/// The settings under test: the defaults.
 fn test_params() -> TrackerParams {
-    TrackerParams {
-        cost_width: 16,
-        cost_height: 16,
-        max_evaluations: 80,
-        ..TrackerParams::default()
-    }
+    TrackerParams::default()
 }
 
 #[test]
@@ -112,6 +106,12 @@ fn teleported_estimate_recovers_within_15_frames() {
         let est = tracker.track(Some(&perfect_cues(&camera, truth)));
         any_reinit |= est.reinit;
         let (error_mm, _) = pose_error(truth, &est.world_from_camera);
+        if std::env::var_os("TRACK_DEBUG").is_some() {
+            eprintln!(
+                "teleport {k}: {error_mm:.2} mm cost {:.3} reinit {} failed {} ev {} {:?}",
+                est.cost, est.reinit, est.failed, est.evaluations, est.terms
+            );
+        }
         if error_mm < 5.0 && recovered_at.is_none() {
             recovered_at = Some(k);
         }
