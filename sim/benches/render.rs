@@ -11,9 +11,15 @@
 //! along the trachea looking down towards the carina. Building it takes a while (tens of
 //! seconds) before the first measurement.
 //!
+//! Criterion measures wall time, which a shared, overloaded machine inflates by the load factor,
+//! so the bench also prints CPU time per call: the whole process's user + system time (from
+//! `/proc/self/stat`, summed over the rayon threads) for the 256×256 frames, and the calling
+//! thread's on-CPU time (from `/proc/thread-self/schedstat`) for the one-thread fast path.
+//!
 //! Run: `cargo bench -p bronchosim --bench render`.
 
 use std::hint::black_box;
+use std::time::Instant;
 
 use bronchosim::anatomy::{AirwayTree, TreeParams, grow};
 use bronchosim::camera::Camera;
@@ -53,9 +59,80 @@ fn poses(tree: &AirwayTree) -> Vec<Pose> {
         .collect()
 }
 
+/// A/B of packet traversals on one thread, interleaved so that load drift hits both alike.
+fn ab(scene: &Scene, poses: &[Pose]) {
+    let camera = Camera::default_bronchoscope();
+    let rays = bronchosim::camera::RayTable::new(&camera);
+    let w = camera.width as usize;
+    let h = camera.height as usize;
+    let cast = |pose: &Pose, mode: usize| {
+        let rot = glam::Mat3::from_quat(pose.rotation);
+        let mut sum = 0f32;
+        for ty in (0..h).step_by(4) {
+            for tx in (0..w).step_by(4) {
+                let mut dirs = [Vec3::ZERO; 16];
+                let mut lo = [0f32; 16];
+                let mut hi = [0f32; 16];
+                let mut n = 0;
+                for y in ty..ty + 4 {
+                    for x in tx..tx + 4 {
+                        let d = rays.dirs_camera[y * w + x];
+                        dirs[n] = rot * d;
+                        lo[n] = camera.near_mm as f32 / d.z;
+                        hi[n] = camera.far_mm as f32 / d.z;
+                        n += 1;
+                    }
+                }
+                let mut hits = [None; 16];
+                let o = pose.translation_mm;
+                match mode {
+                    0 => scene.bvh.intersect_packet(o, &dirs, &lo, &hi, &mut hits),
+                    1 => scene.bvh.intersect_packet_binary(o, &dirs, &lo, &hi, &mut hits),
+                    2 => {
+                        for j in 0..16 {
+                            hits[j] = scene.bvh.intersect_range(o, dirs[j], lo[j], hi[j]);
+                        }
+                    }
+                    _ => {
+                        for j in 0..16 {
+                            hits[j] = scene.bvh.intersect_range_binary(o, dirs[j], lo[j], hi[j]);
+                        }
+                    }
+                }
+                sum += hits.iter().flatten().map(|h| h.t_mm).sum::<f32>();
+            }
+        }
+        sum
+    };
+    let mut cpu = [0f64; 4];
+    for round in 0..3 {
+        for (b, slot) in cpu.iter_mut().enumerate() {
+            let t0 = thread_cpu_s();
+            for pose in poses {
+                black_box(cast(pose, b));
+            }
+            if round > 0 {
+                *slot += thread_cpu_s() - t0;
+            }
+        }
+    }
+    let frames = 2.0 * poses.len() as f64;
+    eprintln!(
+        "A/B one thread 256x256: packets wide {:.2} ms, binary {:.2} ms; single rays wide {:.2} ms, binary {:.2} ms CPU per frame",
+        cpu[0] * 1e3 / frames,
+        cpu[1] * 1e3 / frames,
+        cpu[2] * 1e3 / frames,
+        cpu[3] * 1e3 / frames
+    );
+}
+
 fn bench_render(c: &mut Criterion) {
     let (scene, tree) = scene();
     let poses = poses(&tree);
+    if std::env::var_os("RENDER_AB").is_some() {
+        ab(&scene, &poses);
+        return;
+    }
     eprintln!(
         "scene: {} triangles, {} BVH nodes, depth {}",
         scene.mesh.triangle_count(),
@@ -94,6 +171,53 @@ fn bench_render(c: &mut Criterion) {
             black_box((&depth, &ids));
         })
     });
+
+    cpu_time_per_call("cpu_depth_256", 100, process_cpu_s, || {
+        k = (k + 1) % poses.len();
+        renderer.render_into(&scene, &poses[k], Channels::DEPTH, &mut frame);
+        black_box(&frame.depth_mm);
+    });
+    cpu_time_per_call("fast_path_32", 3_000, thread_cpu_s, || {
+        k = (k + 1) % poses.len();
+        fast.render(&scene, &poses[k], &mut depth, Some(&mut ids))
+            .expect("buffer sizes match");
+        black_box((&depth, &ids));
+    });
+}
+
+/// User + system time of the whole process so far, seconds (clock ticks of 10 ms).
+fn process_cpu_s() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |i: usize| fields.get(i).and_then(|f| f.parse::<f64>().ok()).unwrap_or(0.0);
+    (ticks(11) + ticks(12)) / 100.0
+}
+
+/// On-CPU time of the calling thread so far, seconds (nanosecond resolution).
+fn thread_cpu_s() -> f64 {
+    let stat = std::fs::read_to_string("/proc/thread-self/schedstat").unwrap_or_default();
+    stat.split_whitespace()
+        .next()
+        .and_then(|f| f.parse::<f64>().ok())
+        .map_or(0.0, |ns| ns * 1e-9)
+}
+
+/// Prints wall and CPU time per call of `f` over `calls` calls (Linux only; 0 elsewhere).
+fn cpu_time_per_call(name: &str, calls: u32, cpu_s: fn() -> f64, mut f: impl FnMut()) {
+    let cpu0 = cpu_s();
+    let wall0 = Instant::now();
+    for _ in 0..calls {
+        f();
+    }
+    let wall = wall0.elapsed().as_secs_f64();
+    let cpu = cpu_s() - cpu0;
+    eprintln!(
+        "{name}: {:.3} ms wall, {:.3} ms CPU per call ({calls} calls)",
+        wall * 1e3 / f64::from(calls),
+        cpu * 1e3 / f64::from(calls)
+    );
 }
 
 criterion_group! {

@@ -3,6 +3,7 @@
 use glam::Vec3;
 
 use super::RaycastError;
+use super::wide::WideBvh;
 use crate::mesh::TriMesh;
 
 /// One BVH node, 32 bytes, `#[repr(C)]` plain `f32`/`u32` so that the node array can be uploaded
@@ -68,6 +69,9 @@ pub struct Bvh {
     pub triangles: Vec<BvhTriangle>,
     /// Longest root-to-leaf path, in edges (at most [`MAX_DEPTH`]).
     pub depth: u32,
+    /// The same tree collapsed to 4-wide nodes, which the CPU ray queries traverse. Derived
+    /// from `nodes` at build time: editing the public arrays afterwards does not update it.
+    pub(super) wide: WideBvh,
 }
 
 /// The deepest tree the build makes, so that traversal stacks of `MAX_DEPTH + 1` entries never
@@ -261,10 +265,12 @@ impl Bvh {
                 }
             })
             .collect();
+        let wide = WideBvh::collapse(&nodes);
         Bvh {
             nodes,
             triangles,
             depth: depth_max,
+            wide,
         }
     }
 

@@ -25,6 +25,8 @@
 mod bvh;
 pub mod shapes;
 mod triangle;
+mod wide;
+mod wide_traverse;
 
 pub use bvh::{Bvh, BvhNode, BvhTriangle, MAX_DEPTH};
 
@@ -177,6 +179,19 @@ impl Bvh {
     /// The closest hit with `t_min < t ≤ t_max` (ties as in [`Bvh::intersect`]).
     pub fn intersect_range(&self, origin: Vec3, dir: Vec3, t_min: f32, t_max: f32) -> Option<Hit> {
         let ray = PreparedRay::new(origin, dir)?;
+        self.intersect_wide(&ray, t_min, t_max)
+    }
+
+    /// [`Bvh::intersect_range`] on the binary tree: the reference the wide traversal must equal.
+    #[doc(hidden)]
+    pub fn intersect_range_binary(
+        &self,
+        origin: Vec3,
+        dir: Vec3,
+        t_min: f32,
+        t_max: f32,
+    ) -> Option<Hit> {
+        let ray = PreparedRay::new(origin, dir)?;
         let mut best_t = t_max;
         let mut best: Option<(u32, f32, f32)> = None;
         let nodes = &self.nodes;
@@ -258,6 +273,19 @@ impl Bvh {
     /// al. (2001, "Interactive rendering with coherent ray tracing"), the scan starts at the first
     /// ray that entered the parent, since rays that missed a box miss its children too.
     pub fn intersect_packet(
+        &self,
+        origin: Vec3,
+        dirs: &[Vec3],
+        t_min: &[f32],
+        t_max: &[f32],
+        hits: &mut [Option<Hit>],
+    ) {
+        self.intersect_packet_wide(origin, dirs, t_min, t_max, hits);
+    }
+
+    /// [`Bvh::intersect_packet`] on the binary tree: the reference the wide traversal must equal.
+    #[doc(hidden)]
+    pub fn intersect_packet_binary(
         &self,
         origin: Vec3,
         dirs: &[Vec3],
@@ -400,44 +428,6 @@ impl Bvh {
             return false;
         };
         self.any_hit(&ray, 0.0, t_max, |_| true)
-    }
-
-    /// Visits every triangle hit with `t` in `(t_min, t_max)` (in traversal order) until `visit`
-    /// returns true; returns whether it did.
-    fn any_hit(
-        &self,
-        ray: &PreparedRay,
-        t_min: f32,
-        t_max: f32,
-        mut visit: impl FnMut(f32) -> bool,
-    ) -> bool {
-        let mut stack = [0u32; STACK];
-        let mut sp = 0usize;
-        stack[sp] = 0;
-        sp += 1;
-        while sp > 0 {
-            sp -= 1;
-            let node = &self.nodes[stack[sp] as usize];
-            if ray.enter(node, t_min, t_max).is_none() {
-                continue;
-            }
-            if node.count > 0 {
-                let first = node.left_or_first as usize;
-                for tri in &self.triangles[first..first + node.count as usize] {
-                    let (a, b, c) = corners(tri);
-                    if let Some(h) = ray.tri.intersect(a, b, c, t_min, t_max)
-                        && visit(h.t)
-                    {
-                        return true;
-                    }
-                }
-            } else {
-                stack[sp] = node.left_or_first + 1;
-                stack[sp + 1] = node.left_or_first;
-                sp += 2;
-            }
-        }
-        false
     }
 
     /// Number of triangle crossings of the half-line `origin + t·dir`, `t > 0`.

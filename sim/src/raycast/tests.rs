@@ -3,7 +3,7 @@
 use glam::Vec3;
 use rand::Rng;
 
-use super::shapes::{closed_cylinder, closed_cylinder_exit, tube_network};
+use super::shapes::{closed_cylinder, closed_cylinder_exit, tube_network, y_bifurcation};
 use super::*;
 use crate::mesh::TriMesh;
 use crate::seed;
@@ -274,4 +274,148 @@ fn packets_match_single_rays() {
             assert_eq!(hits[i], single, "round {round} ray {i}");
         }
     }
+}
+
+/// `grow(adult, seed 7)` meshed at a coarse 1 mm voxel (seconds in the test profile), built
+/// once: a real airway for the wide-versus-binary parity tests.
+fn grown_mesh() -> &'static (TriMesh, Bvh) {
+    static MESH: std::sync::OnceLock<(TriMesh, Bvh)> = std::sync::OnceLock::new();
+    MESH.get_or_init(|| {
+        let tree = crate::anatomy::grow(&crate::anatomy::TreeParams::adult(), 7)
+            .expect("the adult preset grows");
+        let params = crate::mesh::MeshParams {
+            voxel_mm: 1.0,
+            ..crate::mesh::MeshParams::default()
+        };
+        let mesh = crate::mesh::build(&tree, &params).expect("the grown tree meshes");
+        let bvh = Bvh::new(&mesh).expect("builds");
+        (mesh, bvh)
+    })
+}
+
+/// Origins for parity rays: half inside the lumens (mesh vertices pulled 1 mm along their
+/// inward normal, as a camera near the wall sees it), half anywhere in the box.
+fn parity_origin(mesh: &TriMesh, bvh: &Bvh, rng: &mut impl Rng, i: usize) -> Vec3 {
+    if i % 2 == 0 {
+        let v = rng.random_range(0..mesh.positions_mm.len());
+        mesh.positions_mm[v] - mesh.normals[v] * rng.random_range(0.2..3.0)
+    } else {
+        let (lo, hi) = bvh.bounds_mm();
+        Vec3::new(
+            rng.random_range(lo.x..hi.x),
+            rng.random_range(lo.y..hi.y),
+            rng.random_range(lo.z..hi.z),
+        )
+    }
+}
+
+/// The wide traversal returns exactly the binary traversal's hit (t, triangle and barycentrics
+/// bit for bit), single rays and packets, and the same crossing counts.
+fn assert_wide_equals_binary(mesh: &TriMesh, bvh: &Bvh, label: &str, rays: usize) {
+    let mut rng = seed::stream(1, label, 0);
+    let mut hits = 0;
+    for i in 0..rays {
+        let origin = parity_origin(mesh, bvh, &mut rng, i);
+        let dir = random_unit(&mut rng) * rng.random_range(0.5..2.0);
+        let t_min = if i % 3 == 0 { rng.random_range(0.0..5.0) } else { 0.0 };
+        let t_max = if i % 4 == 0 { rng.random_range(1.0..30.0) } else { 1e4 };
+        let wide = bvh.intersect_range(origin, dir, t_min, t_max);
+        let binary = bvh.intersect_range_binary(origin, dir, t_min, t_max);
+        assert_eq!(wide, binary, "{label} ray {i}");
+        hits += usize::from(wide.is_some());
+        let any = bvh.intersect_range_binary(origin, dir, 0.0, t_max).is_some();
+        assert_eq!(bvh.occluded(origin, dir, t_max), any, "{label} ray {i}");
+        if i % 16 == 0 && mesh.triangle_count() < 20_000 {
+            let ray = triangle::WatertightRay::new(origin, dir);
+            let brute = (0..mesh.triangle_count())
+                .filter(|&t| {
+                    let [a, b, c] = mesh.triangle_positions(t);
+                    ray.intersect(a, b, c, 0.0, f32::INFINITY).is_some()
+                })
+                .count();
+            assert_eq!(bvh.crossings(origin, dir) as usize, brute, "{label} ray {i}");
+        }
+    }
+    assert!(hits > rays / 4, "{label}: {hits} hits of {rays}: the test should exercise hits");
+    // Packets: shared origins, coherent and incoherent directions, mixed clip ranges.
+    for round in 0..rays / 16 {
+        let origin = parity_origin(mesh, bvh, &mut rng, round);
+        let axis = random_unit(&mut rng);
+        let spread = if round % 2 == 0 { 0.05 } else { 2.0 };
+        let n = 1 + round % PACKET_SIZE;
+        let dirs: Vec<Vec3> = (0..n)
+            .map(|_| (axis + random_unit(&mut rng) * spread).normalize_or_zero())
+            .collect();
+        let t_min: Vec<f32> = (0..n).map(|i| if i % 5 == 1 { 2.0 } else { 0.1 }).collect();
+        let t_max: Vec<f32> = (0..n).map(|i| if i % 4 == 2 { 8.0 } else { 500.0 }).collect();
+        let mut wide = vec![None; n];
+        let mut binary = vec![None; n];
+        bvh.intersect_packet(origin, &dirs, &t_min, &t_max, &mut wide);
+        bvh.intersect_packet_binary(origin, &dirs, &t_min, &t_max, &mut binary);
+        assert_eq!(wide, binary, "{label} packet {round}");
+    }
+}
+
+#[test]
+fn wide_tree_covers_every_leaf_once() {
+    let mesh = tube_network(9.0, 60.0, 4, 24, 0.5);
+    let bvh = Bvh::new(&mesh).expect("builds");
+    // The wide leaves are exactly the binary leaves; every wide node is reached once and its
+    // children come after it (depth-first order).
+    let mut binary_leaves: Vec<(u32, u32, [f32; 3], [f32; 3])> = bvh
+        .nodes
+        .iter()
+        .filter(|n| n.is_leaf())
+        .map(|n| (n.left_or_first, n.count, n.min, n.max))
+        .collect();
+    let mut wide_leaves = Vec::new();
+    let mut reached = vec![0u32; bvh.wide.nodes.len()];
+    let mut stack = vec![0usize];
+    reached[0] = 1;
+    while let Some(i) = stack.pop() {
+        let node = &bvh.wide.nodes[i];
+        for lane in 0..wide::WIDTH {
+            if node.lo[0][lane] > node.hi[0][lane] {
+                continue;
+            }
+            let lo = [node.lo[0][lane], node.lo[1][lane], node.lo[2][lane]];
+            let hi = [node.hi[0][lane], node.hi[1][lane], node.hi[2][lane]];
+            if node.count[lane] > 0 {
+                wide_leaves.push((node.child[lane], node.count[lane], lo, hi));
+            } else {
+                let c = node.child[lane] as usize;
+                assert!(c > i, "depth-first order");
+                reached[c] += 1;
+                stack.push(c);
+            }
+        }
+    }
+    assert!(reached.iter().all(|&r| r == 1));
+    let key = |l: &(u32, u32, [f32; 3], [f32; 3])| l.0;
+    binary_leaves.sort_by_key(key);
+    wide_leaves.sort_by_key(key);
+    assert_eq!(wide_leaves, binary_leaves);
+    // Each wide node absorbs at least one binary internal node.
+    let internal = bvh.nodes.len() - binary_leaves.len();
+    assert!(bvh.wide.nodes.len() <= internal);
+}
+
+#[test]
+fn wide_equals_binary_on_analytic_meshes() {
+    let shapes = [
+        ("test.raycast.wide.network", tube_network(9.0, 60.0, 4, 24, 0.5)),
+        ("test.raycast.wide.y", y_bifurcation(6.0, 30.0, 16, 1.0)),
+        ("test.raycast.wide.cylinder", closed_cylinder(5.0, 20.0, 16, 4, 0)),
+        ("test.raycast.wide.one", closed_cylinder(1.0, 1.0, 3, 1, 0)),
+    ];
+    for (label, mesh) in &shapes {
+        let bvh = Bvh::new(mesh).expect("builds");
+        assert_wide_equals_binary(mesh, &bvh, label, 3000);
+    }
+}
+
+#[test]
+fn wide_equals_binary_on_a_grown_airway() {
+    let (mesh, bvh) = grown_mesh();
+    assert_wide_equals_binary(mesh, bvh, "test.raycast.wide.grown", 4000);
 }

@@ -1,0 +1,199 @@
+//! A 4-wide BVH collapsed from the binary SAH tree, for CPU ray traversal.
+//!
+//! Primary rays start inside the boxes of the tube around them, so every ancestor of the hit
+//! leaf is entered: the cost of a ray is the length of that path. Collapsing the binary tree into
+//! 4-wide nodes halves the path, and storing the four child boxes as structure-of-arrays
+//! (`[f32; 4]` per axis and side) lets one node test run as a few vector instructions (LLVM
+//! autovectorises the fixed-size lane loops; no `std::simd`). The leaves are the binary tree's
+//! leaves, so the triangles stay in [`super::Bvh::triangles`] order and no triangle is stored
+//! twice. The binary tree stays the source of truth (and what the GPU uploads).
+
+use super::{BvhNode, GAMMA3, MAX_DEPTH};
+
+/// Children per node.
+pub(crate) const WIDTH: usize = 4;
+
+/// Traversal stack size: each level pushes at most `WIDTH − 1` entries.
+pub(crate) const WIDE_STACK: usize = (WIDTH - 1) * MAX_DEPTH as usize + 1;
+
+/// One 4-wide node, 128 bytes (two cache lines), aligned so it never straddles a third.
+///
+/// Slot `i` is a child box `lo[axis][i] ..= hi[axis][i]` and either an internal node
+/// (`count[i] == 0`, `child[i]` indexes [`WideBvh::nodes`]) or a leaf (`count[i] > 0`, triangles
+/// `child[i] .. child[i] + count[i]` of the binary tree's triangle array). Unused slots have an
+/// inverted box (`lo = +∞`, `hi = −∞`), which [`entered`] masks out.
+#[repr(C, align(64))]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct WideNode {
+    /// Lower corners per axis, lane per child.
+    pub lo: [[f32; WIDTH]; 3],
+    /// Upper corners per axis, lane per child.
+    pub hi: [[f32; WIDTH]; 3],
+    /// Child node index (internal) or first triangle (leaf).
+    pub child: [u32; WIDTH],
+    /// Triangle count of a leaf child; 0 for an internal child or an unused slot.
+    pub count: [u32; WIDTH],
+}
+
+impl WideNode {
+    const EMPTY: WideNode = WideNode {
+        lo: [[f32::INFINITY; WIDTH]; 3],
+        hi: [[f32::NEG_INFINITY; WIDTH]; 3],
+        child: [0; WIDTH],
+        count: [0; WIDTH],
+    };
+}
+
+/// The collapsed hierarchy: nodes in depth-first order, root first.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct WideBvh {
+    /// Nodes; node 0 is the root.
+    pub nodes: Vec<WideNode>,
+}
+
+/// Lane-wise `a < b ? a : b`: one `minps` (a NaN in `a` yields `b`).
+#[inline(always)]
+fn min_lane(a: f32, b: f32) -> f32 {
+    if a < b { a } else { b }
+}
+
+/// Lane-wise `a > b ? a : b`: one `maxps` (a NaN in `a` yields `b`).
+#[inline(always)]
+fn max_lane(a: f32, b: f32) -> f32 {
+    if a > b { a } else { b }
+}
+
+/// Entry and exit parameters of a ray into the four child boxes of `node`, clipped to
+/// `[t_min, t_max]`; lane `i` is entered when `near[i] <= far[i]`. The same arithmetic as the
+/// binary tree's `PreparedRay::enter` (far end widened by `1 + 2γ₃`, so rounding never culls a
+/// grazed box); `t_min` and `t_max` come last in the min/max chains so a NaN (zero direction
+/// component on a slab plane) never survives into the comparison.
+#[inline(always)]
+pub(crate) fn slab4(
+    node: &WideNode,
+    origin: [f32; 3],
+    inv_dir: [f32; 3],
+    t_min: f32,
+    t_max: f32,
+) -> ([f32; WIDTH], [f32; WIDTH]) {
+    let mut near = [0f32; WIDTH];
+    let mut far = [0f32; WIDTH];
+    let widen = 1.0 + 2.0 * GAMMA3;
+    for i in 0..WIDTH {
+        let lx = (node.lo[0][i] - origin[0]) * inv_dir[0];
+        let hx = (node.hi[0][i] - origin[0]) * inv_dir[0];
+        let ly = (node.lo[1][i] - origin[1]) * inv_dir[1];
+        let hy = (node.hi[1][i] - origin[1]) * inv_dir[1];
+        let lz = (node.lo[2][i] - origin[2]) * inv_dir[2];
+        let hz = (node.hi[2][i] - origin[2]) * inv_dir[2];
+        let n = max_lane(
+            max_lane(max_lane(min_lane(lx, hx), min_lane(ly, hy)), min_lane(lz, hz)),
+            t_min,
+        );
+        let f = min_lane(
+            min_lane(min_lane(max_lane(lx, hx), max_lane(ly, hy)), max_lane(lz, hz)),
+            t_max,
+        );
+        near[i] = n;
+        far[i] = f * widen;
+    }
+    (near, far)
+}
+
+/// Bit `i` set when lane `i` of `node` holds a child and is entered.
+#[inline(always)]
+pub(crate) fn entered(node: &WideNode, near: &[f32; WIDTH], far: &[f32; WIDTH]) -> u32 {
+    let mut mask = 0;
+    for i in 0..WIDTH {
+        // Real boxes have `lo <= hi`; unused slots are inverted.
+        let hit = near[i] <= far[i] && node.lo[0][i] <= node.hi[0][i];
+        mask |= u32::from(hit) << i;
+    }
+    mask
+}
+
+/// Squared distances from `p` to the four child boxes (0 inside, `+∞` for unused slots).
+#[inline(always)]
+pub(crate) fn box_distance_squared4(node: &WideNode, p: [f32; 3]) -> [f32; WIDTH] {
+    let mut d2 = [0f32; WIDTH];
+    for i in 0..WIDTH {
+        let mut acc = 0.0;
+        for a in 0..3 {
+            let d = max_lane(max_lane(node.lo[a][i] - p[a], p[a] - node.hi[a][i]), 0.0);
+            acc += d * d;
+        }
+        d2[i] = acc;
+    }
+    d2
+}
+
+impl WideBvh {
+    /// Collapses a binary tree (root at `nodes[0]`, siblings adjacent): each wide node takes its
+    /// binary node's two children and repeatedly opens the internal child of largest surface
+    /// area until it has four children or only leaves. Deterministic.
+    pub fn collapse(binary: &[BvhNode]) -> WideBvh {
+        let mut nodes = Vec::with_capacity(binary.len() / 2 + 1);
+        let root = &binary[0];
+        if root.is_leaf() {
+            let mut node = WideNode::EMPTY;
+            set_slot(&mut node, 0, root, root.left_or_first, root.count);
+            nodes.push(node);
+        } else {
+            collapse_into(binary, 0, &mut nodes);
+        }
+        WideBvh { nodes }
+    }
+}
+
+fn half_area(n: &BvhNode) -> f32 {
+    let e = [n.max[0] - n.min[0], n.max[1] - n.min[1], n.max[2] - n.min[2]];
+    e[0] * e[1] + e[1] * e[2] + e[2] * e[0]
+}
+
+fn set_slot(node: &mut WideNode, i: usize, b: &BvhNode, child: u32, count: u32) {
+    for a in 0..3 {
+        node.lo[a][i] = b.min[a];
+        node.hi[a][i] = b.max[a];
+    }
+    node.child[i] = child;
+    node.count[i] = count;
+}
+
+/// Appends the wide node for internal binary node `b` and (depth-first) its subtrees; returns
+/// its index.
+fn collapse_into(binary: &[BvhNode], b: usize, out: &mut Vec<WideNode>) -> u32 {
+    let index = out.len();
+    out.push(WideNode::EMPTY);
+    let first = binary[b].left_or_first as usize;
+    let mut kids = [first, first + 1, 0, 0];
+    let mut n = 2;
+    while n < WIDTH {
+        // The internal child with the largest area (first on ties) is opened in place, so the
+        // children keep the binary tree's left-to-right order.
+        let mut pick: Option<(usize, f32)> = None;
+        for (j, &k) in kids[..n].iter().enumerate() {
+            if !binary[k].is_leaf() {
+                let area = half_area(&binary[k]);
+                if pick.is_none_or(|(_, a)| area > a) {
+                    pick = Some((j, area));
+                }
+            }
+        }
+        let Some((j, _)) = pick else { break };
+        let l = binary[kids[j]].left_or_first as usize;
+        kids.copy_within(j + 1..n, j + 2);
+        kids[j] = l;
+        kids[j + 1] = l + 1;
+        n += 1;
+    }
+    for (i, &k) in kids[..n].iter().enumerate() {
+        let node = &binary[k];
+        if node.is_leaf() {
+            set_slot(&mut out[index], i, node, node.left_or_first, node.count);
+        } else {
+            let child = collapse_into(binary, k, out);
+            set_slot(&mut out[index], i, node, child, 0);
+        }
+    }
+    index as u32
+}

@@ -1,0 +1,296 @@
+//! Ray traversal of the 4-wide hierarchy: closest hit (single ray and shared-origin packets) and
+//! any hit. Every query returns exactly what the binary tree's traversal returns: the leaves and
+//! the triangle test are the same, the box tests are as conservative, and the closest-hit tie
+//! rule (lowest source triangle index) does not depend on the visiting order.
+
+use glam::Vec3;
+
+use super::wide::{WIDE_STACK, WIDTH, WideNode, box_distance_squared4, entered, slab4};
+use super::{Bvh, Hit, PACKET_SIZE, PreparedRay, corners};
+
+/// The lanes of `mask`, sorted by `key` ascending (stable: lower lanes first on ties); returns
+/// them and how many there are.
+#[inline(always)]
+fn sorted_lanes(mask: u32, key: impl Fn(usize) -> (u32, f32)) -> ([usize; WIDTH], usize) {
+    let mut lanes = [0usize; WIDTH];
+    let mut n = 0;
+    let mut bits = mask;
+    while bits != 0 {
+        let i = bits.trailing_zeros() as usize;
+        bits &= bits - 1;
+        // Insertion: shift the larger keys right.
+        let (ki, ti) = key(i);
+        let mut j = n;
+        while j > 0 {
+            let (kj, tj) = key(lanes[j - 1]);
+            if kj > ki || (kj == ki && tj > ti) {
+                lanes[j] = lanes[j - 1];
+                j -= 1;
+            } else {
+                break;
+            }
+        }
+        lanes[j] = i;
+        n += 1;
+    }
+    (lanes, n)
+}
+
+impl Bvh {
+    /// Closest hit of a prepared ray with `t_min < t ≤ t_max` on the wide tree.
+    pub(super) fn intersect_wide(&self, ray: &PreparedRay, t_min: f32, t_max: f32) -> Option<Hit> {
+        let nodes = &self.wide.nodes;
+        let origin = ray.origin.to_array();
+        let inv_dir = ray.inv_dir.to_array();
+        let mut best_t = t_max;
+        let mut best: Option<(u32, f32, f32)> = None;
+        // Stack entries: child (node or first triangle), triangle count (0 = node), entry `t`.
+        let mut stack = [(0u32, 0u32, 0f32); WIDE_STACK];
+        let mut sp = 0usize;
+        let (mut child, mut count) = (0u32, 0u32);
+        loop {
+            if count > 0 {
+                let first = child as usize;
+                for tri in &self.triangles[first..first + count as usize] {
+                    let (a, b, c) = corners(tri);
+                    if let Some(h) = ray.tri.intersect(a, b, c, t_min, best_t)
+                        && (h.t < best_t || best.is_none_or(|(i, _, _)| tri.triangle < i))
+                    {
+                        best_t = h.t;
+                        best = Some((tri.triangle, h.u, h.v));
+                    }
+                }
+            } else {
+                let node: &WideNode = &nodes[child as usize];
+                let (near, far) = slab4(node, origin, inv_dir, t_min, best_t);
+                let mask = entered(node, &near, &far);
+                if mask != 0 {
+                    let (lanes, n) = sorted_lanes(mask, |i| (0, near[i]));
+                    // Nearest first; the others wait, farthest deepest, with their entries.
+                    for &i in lanes[1..n].iter().rev() {
+                        stack[sp] = (node.child[i], node.count[i], near[i]);
+                        sp += 1;
+                    }
+                    child = node.child[lanes[0]];
+                    count = node.count[lanes[0]];
+                    continue;
+                }
+            }
+            // Pop the next child the ray may still reach before the best hit.
+            loop {
+                if sp == 0 {
+                    return best.map(|(triangle, u, v)| Hit {
+                        t_mm: best_t,
+                        triangle,
+                        u,
+                        v,
+                    });
+                }
+                sp -= 1;
+                let (c, n, t_enter) = stack[sp];
+                if t_enter <= best_t {
+                    child = c;
+                    count = n;
+                    break;
+                }
+            }
+        }
+    }
+
+    /// [`Bvh::intersect_packet`] on the wide tree.
+    pub(super) fn intersect_packet_wide(
+        &self,
+        origin: Vec3,
+        dirs: &[Vec3],
+        t_min: &[f32],
+        t_max: &[f32],
+        hits: &mut [Option<Hit>],
+    ) {
+        let n = dirs
+            .len()
+            .min(t_min.len())
+            .min(t_max.len())
+            .min(hits.len())
+            .min(PACKET_SIZE);
+        let mut slot = [0usize; PACKET_SIZE];
+        let mut inv = [[0f32; 3]; PACKET_SIZE];
+        let mut prepared = [PreparedRay::PLACEHOLDER; PACKET_SIZE];
+        let mut length = [0f32; PACKET_SIZE];
+        let mut lo = [0f32; PACKET_SIZE];
+        let mut best_t = [0f32; PACKET_SIZE];
+        let mut best: [Option<(u32, f32, f32)>; PACKET_SIZE] = [None; PACKET_SIZE];
+        let mut m = 0;
+        for i in 0..n {
+            hits[i] = None;
+            if let Some(r) = PreparedRay::new(origin, dirs[i]) {
+                slot[m] = i;
+                inv[m] = r.inv_dir.to_array();
+                prepared[m] = r;
+                length[m] = dirs[i].length();
+                lo[m] = t_min[i];
+                best_t[m] = t_max[i];
+                m += 1;
+            }
+        }
+        if m == 0 || !origin.is_finite() {
+            return;
+        }
+        let o = origin.to_array();
+        let reach = |best_t: &[f32; PACKET_SIZE]| {
+            (0..m).fold(f32::NEG_INFINITY, |acc, k| acc.max(best_t[k] * length[k]))
+        };
+        let mut max_t = reach(&best_t);
+        let nodes = &self.wide.nodes;
+
+        // The current item: lane `lane` of node `parent` (a leaf or an internal node), or the
+        // root when `parent == ROOT`; `first` is the first ray known to enter it.
+        const ROOT: u32 = u32::MAX;
+        let mut stack = [(0u32, 0u8, 0u8); WIDE_STACK];
+        let mut sp = 0usize;
+        let (mut parent, mut lane, mut first) = (ROOT, 0usize, 0usize);
+        loop {
+            let leaf = (parent != ROOT).then(|| &nodes[parent as usize]).and_then(|p| {
+                (p.count[lane] > 0).then_some((p, p.child[lane] as usize, p.count[lane] as usize))
+            });
+            if let Some((p, start, count)) = leaf {
+                let tris = &self.triangles[start..start + count];
+                for k in first..m {
+                    // The first ray is known to enter; the others are checked before the tests.
+                    if k != first {
+                        let (near, far) = slab4(p, o, inv[k], lo[k], best_t[k]);
+                        if entered(p, &near, &far) & (1 << lane) == 0 {
+                            continue;
+                        }
+                    }
+                    for tri in tris {
+                        let (a, b, c) = corners(tri);
+                        if let Some(h) = prepared[k].tri.intersect(a, b, c, lo[k], best_t[k])
+                            && (h.t < best_t[k] || best[k].is_none_or(|(i, _, _)| tri.triangle < i))
+                        {
+                            best_t[k] = h.t;
+                            best[k] = Some((tri.triangle, h.u, h.v));
+                        }
+                    }
+                }
+                max_t = reach(&best_t);
+            } else {
+                let index = if parent == ROOT {
+                    0
+                } else {
+                    nodes[parent as usize].child[lane]
+                };
+                let node = &nodes[index as usize];
+                let d2 = box_distance_squared4(node, o);
+                let bound = max_t * max_t;
+                let mut remaining = 0u32;
+                for (i, &d) in d2.iter().enumerate() {
+                    remaining |= u32::from(d <= bound) << i;
+                }
+                // Each child's first entering ray (rays that missed the parent miss it too).
+                let mut hit_k = [0u32; WIDTH];
+                let mut hit_t = [0f32; WIDTH];
+                let mut hit = 0u32;
+                let mut k = first;
+                while remaining != 0 && k < m {
+                    let (near, far) = slab4(node, o, inv[k], lo[k], best_t[k]);
+                    let mut e = entered(node, &near, &far) & remaining;
+                    hit |= e;
+                    remaining &= !e;
+                    while e != 0 {
+                        let i = e.trailing_zeros() as usize;
+                        e &= e - 1;
+                        hit_k[i] = k as u32;
+                        hit_t[i] = near[i];
+                    }
+                    k += 1;
+                }
+                if hit != 0 {
+                    // Nearest first, judged by the lowest-indexed entering ray.
+                    let (lanes, n) = sorted_lanes(hit, |i| (hit_k[i], hit_t[i]));
+                    for &i in lanes[1..n].iter().rev() {
+                        stack[sp] = (index, i as u8, hit_k[i] as u8);
+                        sp += 1;
+                    }
+                    parent = index;
+                    lane = lanes[0];
+                    first = hit_k[lane] as usize;
+                    continue;
+                }
+            }
+            // Pop the next child some ray may still reach before its best hit.
+            loop {
+                if sp == 0 {
+                    for k in 0..m {
+                        hits[slot[k]] = best[k].map(|(triangle, u, v)| Hit {
+                            t_mm: best_t[k],
+                            triangle,
+                            u,
+                            v,
+                        });
+                    }
+                    return;
+                }
+                sp -= 1;
+                let (p_index, l, k0) = stack[sp];
+                let p = &nodes[p_index as usize];
+                let l = usize::from(l);
+                let d2 = box_distance_squared4(p, o);
+                if d2[l] > max_t * max_t {
+                    continue;
+                }
+                let found = (usize::from(k0)..m).find(|&k| {
+                    let (near, far) = slab4(p, o, inv[k], lo[k], best_t[k]);
+                    entered(p, &near, &far) & (1 << l) != 0
+                });
+                if let Some(k) = found {
+                    parent = p_index;
+                    lane = l;
+                    first = k;
+                    break;
+                }
+            }
+        }
+    }
+
+    /// Visits every triangle hit with `t` in `(t_min, t_max)` (in traversal order) until `visit`
+    /// returns true; returns whether it did.
+    pub(super) fn any_hit(
+        &self,
+        ray: &PreparedRay,
+        t_min: f32,
+        t_max: f32,
+        mut visit: impl FnMut(f32) -> bool,
+    ) -> bool {
+        let nodes = &self.wide.nodes;
+        let origin = ray.origin.to_array();
+        let inv_dir = ray.inv_dir.to_array();
+        let mut stack = [(0u32, 0u32); WIDE_STACK];
+        let mut sp = 1usize;
+        while sp > 0 {
+            sp -= 1;
+            let (child, count) = stack[sp];
+            if count > 0 {
+                let first = child as usize;
+                for tri in &self.triangles[first..first + count as usize] {
+                    let (a, b, c) = corners(tri);
+                    if let Some(h) = ray.tri.intersect(a, b, c, t_min, t_max)
+                        && visit(h.t)
+                    {
+                        return true;
+                    }
+                }
+                continue;
+            }
+            let node = &nodes[child as usize];
+            let (near, far) = slab4(node, origin, inv_dir, t_min, t_max);
+            let mut mask = entered(node, &near, &far);
+            while mask != 0 {
+                let i = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                stack[sp] = (node.child[i], node.count[i]);
+                sp += 1;
+            }
+        }
+        false
+    }
+}
