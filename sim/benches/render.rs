@@ -87,24 +87,30 @@ fn ab(scene: &Scene, poses: &[Pose]) {
                 let o = pose.translation_mm;
                 match mode {
                     0 => scene.bvh.intersect_packet(o, &dirs, &lo, &hi, &mut hits),
-                    1 => scene.bvh.intersect_packet_binary(o, &dirs, &lo, &hi, &mut hits),
+                    1 => scene
+                        .bvh
+                        .intersect_packet_binary(o, &dirs, &lo, &hi, &mut hits),
+                    4 => scene
+                        .bvh
+                        .intersect_packet_wide(o, &dirs, &lo, &hi, &mut hits),
                     2 => {
                         for j in 0..16 {
                             hits[j] = scene.bvh.intersect_range(o, dirs[j], lo[j], hi[j]);
                         }
                     }
-                    _ => {
+                    3 => {
                         for j in 0..16 {
                             hits[j] = scene.bvh.intersect_range_binary(o, dirs[j], lo[j], hi[j]);
                         }
                     }
+                    _ => {}
                 }
                 sum += hits.iter().flatten().map(|h| h.t_mm).sum::<f32>();
             }
         }
         sum
     };
-    let mut cpu = [0f64; 4];
+    let mut cpu = [0f64; 5];
     for round in 0..3 {
         for (b, slot) in cpu.iter_mut().enumerate() {
             let t0 = thread_cpu_s();
@@ -118,11 +124,12 @@ fn ab(scene: &Scene, poses: &[Pose]) {
     }
     let frames = 2.0 * poses.len() as f64;
     eprintln!(
-        "A/B one thread 256x256: packets wide {:.2} ms, binary {:.2} ms; single rays wide {:.2} ms, binary {:.2} ms CPU per frame",
+        "A/B one thread 256x256: packets binary + interval test {:.2} ms, binary {:.2} ms, wide {:.2} ms; single rays wide {:.2} ms, binary {:.2} ms CPU per frame",
         cpu[0] * 1e3 / frames,
         cpu[1] * 1e3 / frames,
+        cpu[4] * 1e3 / frames,
         cpu[2] * 1e3 / frames,
-        cpu[3] * 1e3 / frames
+        cpu[3] * 1e3 / frames,
     );
 }
 
@@ -191,7 +198,12 @@ fn process_cpu_s() -> f64 {
     // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
     let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
     let fields: Vec<&str> = rest.split_whitespace().collect();
-    let ticks = |i: usize| fields.get(i).and_then(|f| f.parse::<f64>().ok()).unwrap_or(0.0);
+    let ticks = |i: usize| {
+        fields
+            .get(i)
+            .and_then(|f| f.parse::<f64>().ok())
+            .unwrap_or(0.0)
+    };
     (ticks(11) + ticks(12)) / 100.0
 }
 

@@ -280,10 +280,10 @@ impl Bvh {
         t_max: &[f32],
         hits: &mut [Option<Hit>],
     ) {
-        self.intersect_packet_wide(origin, dirs, t_min, t_max, hits);
+        self.packet_binary(origin, dirs, t_min, t_max, hits, true);
     }
 
-    /// [`Bvh::intersect_packet`] on the binary tree: the reference the wide traversal must equal.
+    /// [`Bvh::intersect_packet`] without the interval pre-test (for the bench's A/B).
     #[doc(hidden)]
     pub fn intersect_packet_binary(
         &self,
@@ -292,6 +292,22 @@ impl Bvh {
         t_min: &[f32],
         t_max: &[f32],
         hits: &mut [Option<Hit>],
+    ) {
+        self.packet_binary(origin, dirs, t_min, t_max, hits, false);
+    }
+
+    /// The packet traversal of the binary tree; with `interval`, a node is first tested against
+    /// the whole packet at once by interval arithmetic over the rays' inverse directions (Wald,
+    /// Boulos and Shirley 2007, "Ray tracing deformable scenes using dynamic bounding volume
+    /// hierarchies"), so a node no ray enters costs one test instead of one per ray.
+    fn packet_binary(
+        &self,
+        origin: Vec3,
+        dirs: &[Vec3],
+        t_min: &[f32],
+        t_max: &[f32],
+        hits: &mut [Option<Hit>],
+        interval: bool,
     ) {
         let n = dirs
             .len()
@@ -328,17 +344,43 @@ impl Bvh {
         };
         let mut max_t = reach(&best_t);
         let nodes = &self.nodes;
+        // The packet's range of inverse directions per axis and of clip parameters: every ray's
+        // slab parameters lie between the products with the range's ends (a product is monotone
+        // in each factor, and so is rounding), so a box the range misses is missed by every ray.
+        let mut inv_lo = Vec3::splat(f32::INFINITY);
+        let mut inv_hi = Vec3::splat(f32::NEG_INFINITY);
+        let mut t_lo = f32::INFINITY;
+        for k in 0..m {
+            inv_lo = inv_lo.min(prepared[k].inv_dir);
+            inv_hi = inv_hi.max(prepared[k].inv_dir);
+            t_lo = t_lo.min(lo[k]);
+        }
+        let interval = interval && inv_lo.is_finite() && inv_hi.is_finite();
+        let t_far =
+            |best_t: &[f32; PACKET_SIZE]| (0..m).fold(f32::NEG_INFINITY, |a, k| a.max(best_t[k]));
+        let mut t_hi = t_far(&best_t);
 
         // First ray at or after `first` that enters `node` before its best hit, with its entry.
-        let scan = |node: &BvhNode, first: usize, best_t: &[f32; PACKET_SIZE], max_t: f32| {
-            let d2 = box_distance_squared(node, origin);
-            if d2 > max_t * max_t {
-                return None;
-            }
-            (first..m).find_map(|k| prepared[k].enter(node, lo[k], best_t[k]).map(|t| (k, t)))
-        };
+        let scan =
+            |node: &BvhNode, first: usize, best_t: &[f32; PACKET_SIZE], max_t: f32, t_hi: f32| {
+                let d2 = box_distance_squared(node, origin);
+                if d2 > max_t * max_t {
+                    return None;
+                }
+                if interval {
+                    let p0 = Vec3::from_array(node.min) - origin;
+                    let p1 = Vec3::from_array(node.max) - origin;
+                    let (a, b, c, d) = (p0 * inv_lo, p0 * inv_hi, p1 * inv_lo, p1 * inv_hi);
+                    let near = a.min(b).min(c.min(d)).max_element().max(t_lo);
+                    let far = a.max(b).max(c.max(d)).min_element().min(t_hi) * (1.0 + 2.0 * GAMMA3);
+                    if near > far {
+                        return None;
+                    }
+                }
+                (first..m).find_map(|k| prepared[k].enter(node, lo[k], best_t[k]).map(|t| (k, t)))
+            };
 
-        let Some((k0, _)) = scan(&nodes[0], 0, &best_t, max_t) else {
+        let Some((k0, _)) = scan(&nodes[0], 0, &best_t, max_t, t_hi) else {
             return;
         };
         let mut stack = [(0u32, 0u8); STACK];
@@ -365,10 +407,11 @@ impl Bvh {
                     }
                 }
                 max_t = reach(&best_t);
+                t_hi = t_far(&best_t);
             } else {
                 let l = node.left_or_first as usize;
-                let left = scan(&nodes[l], first, &best_t, max_t);
-                let right = scan(&nodes[l + 1], first, &best_t, max_t);
+                let left = scan(&nodes[l], first, &best_t, max_t, t_hi);
+                let right = scan(&nodes[l + 1], first, &best_t, max_t, t_hi);
                 match (left, right) {
                     (Some((kl, tl)), Some((kr, tr))) => {
                         // Nearer child first, judged by the lower-indexed ray's entry.
@@ -413,7 +456,7 @@ impl Bvh {
                 sp -= 1;
                 let (n_idx, k) = stack[sp];
                 let candidate = &nodes[n_idx as usize];
-                if let Some((k, _)) = scan(candidate, usize::from(k), &best_t, max_t) {
+                if let Some((k, _)) = scan(candidate, usize::from(k), &best_t, max_t, t_hi) {
                     node = candidate;
                     first = k;
                     break;

@@ -296,7 +296,7 @@ fn grown_mesh() -> &'static (TriMesh, Bvh) {
 /// Origins for parity rays: half inside the lumens (mesh vertices pulled 1 mm along their
 /// inward normal, as a camera near the wall sees it), half anywhere in the box.
 fn parity_origin(mesh: &TriMesh, bvh: &Bvh, rng: &mut impl Rng, i: usize) -> Vec3 {
-    if i % 2 == 0 {
+    if i.is_multiple_of(2) {
         let v = rng.random_range(0..mesh.positions_mm.len());
         mesh.positions_mm[v] - mesh.normals[v] * rng.random_range(0.2..3.0)
     } else {
@@ -317,15 +317,25 @@ fn assert_wide_equals_binary(mesh: &TriMesh, bvh: &Bvh, label: &str, rays: usize
     for i in 0..rays {
         let origin = parity_origin(mesh, bvh, &mut rng, i);
         let dir = random_unit(&mut rng) * rng.random_range(0.5..2.0);
-        let t_min = if i % 3 == 0 { rng.random_range(0.0..5.0) } else { 0.0 };
-        let t_max = if i % 4 == 0 { rng.random_range(1.0..30.0) } else { 1e4 };
+        let t_min = if i.is_multiple_of(3) {
+            rng.random_range(0.0..5.0)
+        } else {
+            0.0
+        };
+        let t_max = if i.is_multiple_of(4) {
+            rng.random_range(1.0..30.0)
+        } else {
+            1e4
+        };
         let wide = bvh.intersect_range(origin, dir, t_min, t_max);
         let binary = bvh.intersect_range_binary(origin, dir, t_min, t_max);
         assert_eq!(wide, binary, "{label} ray {i}");
         hits += usize::from(wide.is_some());
-        let any = bvh.intersect_range_binary(origin, dir, 0.0, t_max).is_some();
+        let any = bvh
+            .intersect_range_binary(origin, dir, 0.0, t_max)
+            .is_some();
         assert_eq!(bvh.occluded(origin, dir, t_max), any, "{label} ray {i}");
-        if i % 16 == 0 && mesh.triangle_count() < 20_000 {
+        if i.is_multiple_of(16) && mesh.triangle_count() < 20_000 {
             let ray = triangle::WatertightRay::new(origin, dir);
             let brute = (0..mesh.triangle_count())
                 .filter(|&t| {
@@ -333,26 +343,42 @@ fn assert_wide_equals_binary(mesh: &TriMesh, bvh: &Bvh, label: &str, rays: usize
                     ray.intersect(a, b, c, 0.0, f32::INFINITY).is_some()
                 })
                 .count();
-            assert_eq!(bvh.crossings(origin, dir) as usize, brute, "{label} ray {i}");
+            assert_eq!(
+                bvh.crossings(origin, dir) as usize,
+                brute,
+                "{label} ray {i}"
+            );
         }
     }
-    assert!(hits > rays / 4, "{label}: {hits} hits of {rays}: the test should exercise hits");
+    assert!(
+        hits > rays / 4,
+        "{label}: {hits} hits of {rays}: the test should exercise hits"
+    );
     // Packets: shared origins, coherent and incoherent directions, mixed clip ranges.
     for round in 0..rays / 16 {
         let origin = parity_origin(mesh, bvh, &mut rng, round);
         let axis = random_unit(&mut rng);
-        let spread = if round % 2 == 0 { 0.05 } else { 2.0 };
+        let spread = if round.is_multiple_of(2) { 0.05 } else { 2.0 };
         let n = 1 + round % PACKET_SIZE;
         let dirs: Vec<Vec3> = (0..n)
             .map(|_| (axis + random_unit(&mut rng) * spread).normalize_or_zero())
             .collect();
         let t_min: Vec<f32> = (0..n).map(|i| if i % 5 == 1 { 2.0 } else { 0.1 }).collect();
-        let t_max: Vec<f32> = (0..n).map(|i| if i % 4 == 2 { 8.0 } else { 500.0 }).collect();
+        let t_max: Vec<f32> = (0..n)
+            .map(|i| if i % 4 == 2 { 8.0 } else { 500.0 })
+            .collect();
         let mut wide = vec![None; n];
         let mut binary = vec![None; n];
-        bvh.intersect_packet(origin, &dirs, &t_min, &t_max, &mut wide);
+        let mut interval = vec![None; n];
+        bvh.intersect_packet_wide(origin, &dirs, &t_min, &t_max, &mut wide);
         bvh.intersect_packet_binary(origin, &dirs, &t_min, &t_max, &mut binary);
+        bvh.intersect_packet(origin, &dirs, &t_min, &t_max, &mut interval);
         assert_eq!(wide, binary, "{label} packet {round}");
+        assert_eq!(interval, binary, "{label} packet {round}");
+        for i in 0..n {
+            let single = bvh.intersect_range_binary(origin, dirs[i], t_min[i], t_max[i]);
+            assert_eq!(binary[i], single, "{label} packet {round} ray {i}");
+        }
     }
 }
 
@@ -403,9 +429,15 @@ fn wide_tree_covers_every_leaf_once() {
 #[test]
 fn wide_equals_binary_on_analytic_meshes() {
     let shapes = [
-        ("test.raycast.wide.network", tube_network(9.0, 60.0, 4, 24, 0.5)),
+        (
+            "test.raycast.wide.network",
+            tube_network(9.0, 60.0, 4, 24, 0.5),
+        ),
         ("test.raycast.wide.y", y_bifurcation(6.0, 30.0, 16, 1.0)),
-        ("test.raycast.wide.cylinder", closed_cylinder(5.0, 20.0, 16, 4, 0)),
+        (
+            "test.raycast.wide.cylinder",
+            closed_cylinder(5.0, 20.0, 16, 4, 0),
+        ),
         ("test.raycast.wide.one", closed_cylinder(1.0, 1.0, 3, 1, 0)),
     ];
     for (label, mesh) in &shapes {

@@ -87,11 +87,17 @@ pub(crate) fn slab4(
         let lz = (node.lo[2][i] - origin[2]) * inv_dir[2];
         let hz = (node.hi[2][i] - origin[2]) * inv_dir[2];
         let n = max_lane(
-            max_lane(max_lane(min_lane(lx, hx), min_lane(ly, hy)), min_lane(lz, hz)),
+            max_lane(
+                max_lane(min_lane(lx, hx), min_lane(ly, hy)),
+                min_lane(lz, hz),
+            ),
             t_min,
         );
         let f = min_lane(
-            min_lane(min_lane(max_lane(lx, hx), max_lane(ly, hy)), max_lane(lz, hz)),
+            min_lane(
+                min_lane(max_lane(lx, hx), max_lane(ly, hy)),
+                max_lane(lz, hz),
+            ),
             t_max,
         );
         near[i] = n;
@@ -115,16 +121,14 @@ pub(crate) fn entered(node: &WideNode, near: &[f32; WIDTH], far: &[f32; WIDTH]) 
 /// Squared distances from `p` to the four child boxes (0 inside, `+∞` for unused slots).
 #[inline(always)]
 pub(crate) fn box_distance_squared4(node: &WideNode, p: [f32; 3]) -> [f32; WIDTH] {
-    let mut d2 = [0f32; WIDTH];
-    for i in 0..WIDTH {
+    std::array::from_fn(|i| {
         let mut acc = 0.0;
-        for a in 0..3 {
-            let d = max_lane(max_lane(node.lo[a][i] - p[a], p[a] - node.hi[a][i]), 0.0);
+        for (a, &pa) in p.iter().enumerate() {
+            let d = max_lane(max_lane(node.lo[a][i] - pa, pa - node.hi[a][i]), 0.0);
             acc += d * d;
         }
-        d2[i] = acc;
-    }
-    d2
+        acc
+    })
 }
 
 impl WideBvh {
@@ -146,7 +150,11 @@ impl WideBvh {
 }
 
 fn half_area(n: &BvhNode) -> f32 {
-    let e = [n.max[0] - n.min[0], n.max[1] - n.min[1], n.max[2] - n.min[2]];
+    let e = [
+        n.max[0] - n.min[0],
+        n.max[1] - n.min[1],
+        n.max[2] - n.min[2],
+    ];
     e[0] * e[1] + e[1] * e[2] + e[2] * e[0]
 }
 

@@ -97,8 +97,10 @@ impl Bvh {
         }
     }
 
-    /// [`Bvh::intersect_packet`] on the wide tree.
-    pub(super) fn intersect_packet_wide(
+    /// [`Bvh::intersect_packet`] on the wide tree (for the parity tests and the bench's A/B:
+    /// slower than the binary packet traversal on the adult airway).
+    #[doc(hidden)]
+    pub fn intersect_packet_wide(
         &self,
         origin: Vec3,
         dirs: &[Vec3],
@@ -149,9 +151,15 @@ impl Bvh {
         let mut sp = 0usize;
         let (mut parent, mut lane, mut first) = (ROOT, 0usize, 0usize);
         loop {
-            let leaf = (parent != ROOT).then(|| &nodes[parent as usize]).and_then(|p| {
-                (p.count[lane] > 0).then_some((p, p.child[lane] as usize, p.count[lane] as usize))
-            });
+            let leaf = (parent != ROOT)
+                .then(|| &nodes[parent as usize])
+                .and_then(|p| {
+                    (p.count[lane] > 0).then_some((
+                        p,
+                        p.child[lane] as usize,
+                        p.count[lane] as usize,
+                    ))
+                });
             if let Some((p, start, count)) = leaf {
                 let tris = &self.triangles[start..start + count];
                 for k in first..m {
