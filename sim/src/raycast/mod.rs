@@ -93,6 +93,9 @@ pub struct ClosestPoint {
 /// Traversal stack size: one entry per level is enough (see [`MAX_DEPTH`]).
 const STACK: usize = MAX_DEPTH as usize + 1;
 
+/// Squared chord between unit directions below which a packet counts as coherent (0.1 rad).
+const COHERENT_CHORD2: f32 = 0.01;
+
 /// Most rays [`Bvh::intersect_packet`] takes at once (an 8×8 pixel tile).
 pub const PACKET_SIZE: usize = 16;
 
@@ -355,7 +358,13 @@ impl Bvh {
             inv_hi = inv_hi.max(prepared[k].inv_dir);
             t_lo = t_lo.min(lo[k]);
         }
-        let interval = interval && inv_lo.is_finite() && inv_hi.is_finite();
+        // The pre-test pays only for coherent packets (it rarely culls when the rays spread:
+        // 4×4 tiles of a 32×32 frame are ≈ 15° across), so it is used when every direction is
+        // within ≈ 5.7° (0.1 rad) of the first.
+        let d0 = dirs[slot[0]].normalize_or_zero();
+        let coherent = (1..m)
+            .all(|k| (dirs[slot[k]].normalize_or_zero() - d0).length_squared() < COHERENT_CHORD2);
+        let interval = interval && coherent && inv_lo.is_finite() && inv_hi.is_finite();
         let t_far =
             |best_t: &[f32; PACKET_SIZE]| (0..m).fold(f32::NEG_INFINITY, |a, k| a.max(best_t[k]));
         let mut t_hi = t_far(&best_t);
