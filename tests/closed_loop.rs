@@ -30,15 +30,46 @@ frames = 45
     bronchosim_scenarios::from_str(&text, "closed-loop.toml").expect("scenario")
 }
 
+/// `[cues]` with every error switched off: the network outputs of a perfect model.
+const PERFECT_CUES: &str = "
+[cues.depth]
+scale_drift = 0.0
+shift_drift = 0.0
+warp_amplitude = 0.0
+blur_px = 0.0
+noise = 0.0
+hole_fraction = 0.0
+
+[cues.landmarks]
+miss_base = 0.0
+miss_distance_mm = 1000.0
+min_apparent_frac = 0.0
+false_alarm_rate = 0.0
+position_noise_frac = 0.0
+swap_onset = 0.0
+";
+
+#[test]
+fn perfect_cues_track_a_clean_route_within_5_mm() {
+    let s = scenario(&format!("{PERFECT_CUES}\n[expect]\nsr5_min = 1.0\n"));
+    let root = tempfile::tempdir().expect("tempdir");
+    let summary = run(&s, &root.path().join("run"), &RunOptions::default(), &|_| {}).expect("run");
+    let r = &summary.report;
+    assert_eq!(r.sr5, 1.0, "{r:#?}");
+    assert!(r.expect_missed.is_empty());
+    assert_eq!(r.failed_frames, 0, "{r:#?}");
+}
+
 #[test]
 fn a_clean_route_tracks_and_the_files_agree_with_the_metrics() {
-    let s = scenario("\n[expect]\nsr5_min = 0.9\n");
+    // Default (realistic) cues: errors like a real network's, so not every frame is under 5 mm.
+    let s = scenario("\n[expect]\nsr10_min = 0.9\n");
     let root = tempfile::tempdir().expect("tempdir");
     let out = root.path().join("run");
     let summary = run(&s, &out, &RunOptions::default(), &|_| {}).expect("run");
     let r = &summary.report;
     assert_eq!(r.frames, 45);
-    assert!(r.sr5 >= 0.9, "SR-5 {} on a clean route: {r:#?}", r.sr5);
+    assert!(r.sr10 >= 0.9, "SR-10 {} on a clean route: {r:#?}", r.sr10);
     assert!(r.expect_missed.is_empty(), "{:?}", r.expect_missed);
     // The cue calibration is measured and near its documented targets.
     let absrel = r.cue_quality.depth_absrel.expect("depth AbsRel measured");
