@@ -698,13 +698,14 @@ fn distance_to_segment(p: Vec2, a: Vec2, b: Vec2) -> f32 {
 
 /// Circle of confusion radius, pixels, of a wall at `depth_mm` under a Defocus event of
 /// `intensity` in an image whose smaller side is `size_px`: thin-lens-like growth
-/// `∝ (FOCUS_NEAR_MM / depth − 1)` below the near focus limit, up to 5 % of the image.
+/// `0.1 · size_px · intensity · (FOCUS_NEAR_MM / depth − 1)` below the near focus limit, up to
+/// 6 % of the image (a wall at 1.5 mm and intensity 1: 10 % of the image side, capped at 6 %).
 pub fn defocus_radius_px(depth_mm: f32, intensity: f32, size_px: f32) -> f32 {
     if !(depth_mm > 0.0 && depth_mm < FOCUS_NEAR_MM) {
         return 0.0;
     }
-    let k = 0.025 * size_px * intensity.clamp(0.0, 1.0);
-    (k * (FOCUS_NEAR_MM / depth_mm - 1.0)).min(0.05 * size_px)
+    let k = 0.1 * size_px * intensity.clamp(0.0, 1.0);
+    (k * (FOCUS_NEAR_MM / depth_mm - 1.0)).min(0.06 * size_px)
 }
 
 /// A disc (gather) blur whose radius follows each pixel's depth; pixels whose circle of

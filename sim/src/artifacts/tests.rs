@@ -34,7 +34,7 @@ fn camera() -> Camera {
         .expect("valid")
 }
 
-/// A 64×64 frame inside a cylinder, the tip 2 mm from the wall and turned towards it, with a
+/// A 64×64 frame inside a cylinder, the tip 1.5 mm from the wall and turned towards it, with a
 /// dim light so that nothing clips: depths from under 2 mm to far down the lumen, bright and dark
 /// parts, walls facing the camera. Every stage has something to act on.
 fn test_frame() -> &'static Frame {
@@ -51,7 +51,7 @@ fn test_frame() -> &'static Frame {
         )
         .expect("valid");
         let renderer = CpuRenderer::new(&camera()).expect("valid");
-        let pose = Pose::new(Quat::from_rotation_y(1.2), Vec3::new(6.0, 0.0, 10.0));
+        let pose = Pose::new(Quat::from_rotation_y(0.5), Vec3::new(6.5, 0.0, 10.0));
         renderer.render(&scene, &pose, Channels::ALL)
     })
 }
@@ -65,7 +65,7 @@ fn test_frame_has_near_far_bright_and_dark_pixels() {
     };
     let near = share(&|p| f.depth_mm[p] > 0.0 && f.depth_mm[p] < 2.0);
     let far = share(&|p| f.depth_mm[p] > 10.0);
-    let white = share(&|p| f.rgb[p].iter().any(|c| *c == 255));
+    let white = share(&|p| f.rgb[p].contains(&255));
     let dark = share(&|p| f.depth_mm[p] > 0.0 && f.rgb[p].iter().all(|c| *c < 40));
     assert!(
         near > 0.05 && far > 0.05 && white < 0.2 && dark > 0.02,
@@ -210,7 +210,8 @@ fn bad_events_and_durations_are_named() {
     let err = ArtifactSchedule::new(&[late], 10.0, SEED).expect_err("after the end");
     assert!(err.to_string().contains("start_s"), "{err}");
     for d in [0.0, -1.0, f64::NAN, f64::INFINITY] {
-        let err = ArtifactSchedule::new(&[good.clone()], d, SEED).expect_err("duration");
+        let err =
+            ArtifactSchedule::new(std::slice::from_ref(&good), d, SEED).expect_err("duration");
         assert!(matches!(err, ArtifactError::Duration { .. }), "{d}");
     }
 }
@@ -292,31 +293,34 @@ fn all_kinds_together_change_only_masked_pixels() {
     assert_eq!(out.kinds, DRAWN.to_vec());
 }
 
+/// Two regions (the lower middle and the right half, where the near wall is): nothing changes
+/// outside them, and each kind draws inside at least one.
 #[test]
 fn regions_limit_every_kind_that_takes_one() {
     let camera = camera();
     let frame = test_frame();
     let clean = frame.rgb.as_flattened();
-    let region = [0.25f32, 0.5, 0.75, 1.0];
     let (w, h) = (frame.width as usize, frame.height as usize);
     for kind in DRAWN.into_iter().filter(|k| k.takes_region()) {
-        let out = apply(&input(&camera, frame), &[active(kind, 1.0, Some(region))]);
         let mut inside = 0;
-        for v in 0..h {
-            for u in 0..w {
-                let p = v * w + u;
-                let x = (u as f32 + 0.5) / w as f32;
-                let y = (v as f32 + 0.5) / h as f32;
-                let within = x >= region[0] && x < region[2] && y >= region[1] && y < region[3];
-                if !within {
-                    assert_eq!(out.mask[p], 0, "{kind:?} outside its region at ({u}, {v})");
-                    assert!(!pixel_changed(clean, &out.rgb, p), "{kind:?} at ({u}, {v})");
-                } else {
-                    inside += usize::from(out.mask[p] != 0);
+        for region in [[0.25f32, 0.5, 0.75, 1.0], [0.5, 0.0, 1.0, 1.0]] {
+            let out = apply(&input(&camera, frame), &[active(kind, 1.0, Some(region))]);
+            for v in 0..h {
+                for u in 0..w {
+                    let p = v * w + u;
+                    let x = (u as f32 + 0.5) / w as f32;
+                    let y = (v as f32 + 0.5) / h as f32;
+                    let within = x >= region[0] && x < region[2] && y >= region[1] && y < region[3];
+                    if !within {
+                        assert_eq!(out.mask[p], 0, "{kind:?} outside {region:?} at ({u}, {v})");
+                        assert!(!pixel_changed(clean, &out.rgb, p), "{kind:?} at ({u}, {v})");
+                    } else {
+                        inside += usize::from(out.mask[p] != 0);
+                    }
                 }
             }
         }
-        assert!(inside > 0, "{kind:?} drew nothing in its region");
+        assert!(inside > 0, "{kind:?} drew nothing in its regions");
     }
 }
 
@@ -353,6 +357,7 @@ fn masks_follow_each_kinds_physics() {
             let d = frame.depth_mm[p];
             assert!(d > 0.0 && d < FOCUS_NEAR_MM, "defocus at depth {d}");
             assert!(defocus_radius_px(d, s, 64.0) > 1.0);
+            assert!(defocus_radius_px(d, 0.0, 64.0) == 0.0);
         }
         if over.mask[p] != 0 {
             counts[2] += 1;
