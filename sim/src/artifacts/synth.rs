@@ -2,6 +2,7 @@
 //! changed in the mask.
 
 use std::collections::BTreeSet;
+use std::sync::Mutex;
 
 use glam::{Vec2, Vec3};
 use noise::{NoiseFn, Perlin};
@@ -315,7 +316,7 @@ impl<'a> Context<'a> {
             if self.input.camera.width as usize == self.w
                 && self.input.camera.height as usize == self.h
             {
-                RayTable::new(self.input.camera)
+                cached_rays(self.input.camera)
             } else {
                 RayTable {
                     width: self.w as u32,
@@ -330,6 +331,24 @@ impl<'a> Context<'a> {
     fn stream(&self, label: &str, occurrence: u32) -> seed::Stream {
         seed::stream(self.input.seed, label, u64::from(occurrence))
     }
+}
+
+/// The ray table of the last camera seen: unprojecting every pixel costs more than all the
+/// artifacts together, and a flight keeps one camera. The table is a pure function of the
+/// camera, so the cache cannot change results.
+fn cached_rays(camera: &Camera) -> RayTable {
+    static CACHE: Mutex<Option<(Camera, RayTable)>> = Mutex::new(None);
+    if let Ok(guard) = CACHE.lock()
+        && let Some((c, rays)) = guard.as_ref()
+        && c == camera
+    {
+        return rays.clone();
+    }
+    let rays = RayTable::new(camera);
+    if let Ok(mut guard) = CACHE.lock() {
+        *guard = Some((camera.clone(), rays.clone()));
+    }
+    rays
 }
 
 /// An image in linear light for sampling.
@@ -417,7 +436,7 @@ fn per_pixel(
 fn specular(ctx: &Context, a: &ActiveArtifact, img: &[u8]) -> Vec<u8> {
     let mut rng = ctx.stream("artifacts.specular", a.occurrence);
     let perlin = Perlin::new(rng.random());
-    let patch_px = f64::from(ctx.size) * (0.04 + 0.06 * rng.random::<f64>());
+    let patch_px = f64::from(ctx.size) * (0.015 + 0.02 * rng.random::<f64>());
     let cos_min = specular_cos_min(a.intensity);
     let lin = Linear::new(img, ctx.w, ctx.h);
     let rays = ctx.rays();
@@ -438,9 +457,9 @@ fn specular(ctx: &Context, a: &ActiveArtifact, img: &[u8]) -> Vec<u8> {
 }
 
 /// The cosine between wall normal and view direction above which a Specular event of
-/// `intensity` may draw a highlight: 0.98 at intensity 0 down to 0.78 at 1.
+/// `intensity` may draw a highlight: 0.995 at intensity 0 down to 0.9 at 1.
 pub(crate) fn specular_cos_min(intensity: f32) -> f32 {
-    0.98 - 0.2 * intensity.clamp(0.0, 1.0)
+    0.995 - 0.095 * intensity.clamp(0.0, 1.0)
 }
 
 /// The cosine between the lumen-facing normal and the direction back to the camera, `None`
@@ -483,7 +502,7 @@ fn wall_bubbles(ctx: &Context, a: &ActiveArtifact) -> Vec<Bubble> {
                 centre,
                 radius_px: (fx * radius_mm / d).clamp(1.5, 0.2 * ctx.size),
                 magnification: 0.7,
-                rim: 0.8,
+                rim: 0.5,
             })
         })
         .collect()
@@ -493,19 +512,19 @@ fn wall_bubbles(ctx: &Context, a: &ActiveArtifact) -> Vec<Bubble> {
 fn lens_bubbles(ctx: &Context, a: &ActiveArtifact) -> Vec<Bubble> {
     let mut rng = ctx.stream("artifacts.bubbles.lens", a.occurrence);
     let rect = RegionPx::new(a.region, ctx.w, ctx.h);
-    let count = 1 + (4.0 * a.intensity).round() as usize;
+    let count = 1 + (3.0 * a.intensity).round() as usize;
     (0..count)
         .map(|_| {
             let start = rect.sample(&mut rng, ctx.w, ctx.h);
             let drift =
                 Vec2::new(rng.random::<f32>() - 0.5, rng.random::<f32>() - 0.5) * (0.1 * ctx.size);
             let radius_px =
-                ctx.size * (0.03 + 0.07 * rng.random::<f32>()) * (0.6 + 0.8 * a.intensity);
+                ctx.size * (0.02 + 0.06 * rng.random::<f32>()) * (0.6 + 0.8 * a.intensity);
             Bubble {
                 centre: start + drift * a.phase,
                 radius_px,
                 magnification: 0.55,
-                rim: 1.2,
+                rim: 0.7,
             }
         })
         .collect()
@@ -539,7 +558,7 @@ fn draw_bubbles(ctx: &Context, bubbles: &[Bubble], img: &[u8]) -> Vec<u8> {
             let q = b.centre + d * scale;
             let seen = lin.sample(q.x, q.y);
             let transmit = 0.7 + 0.3 * (1.0 - rho * rho).max(0.0).sqrt();
-            let rim = b.rim * (-((rho - 0.9) / 0.08).powi(2)).exp();
+            let rim = b.rim * (-((rho - 0.93) / 0.04).powi(2)).exp();
             let hl_at = b.centre + Vec2::new(-0.35, -0.4) * r;
             let hl = 2.5 * (-((p - hl_at).length_squared()) / (0.02 * r * r + 0.5)).exp();
             let inside = seen.map(|c| c * transmit + rim + hl);
@@ -591,7 +610,7 @@ fn mucus_film(ctx: &Context, a: &ActiveArtifact) -> Film {
                 centre,
                 radius_px,
                 perlin: Perlin::new(rng.random()),
-                opacity: 0.35 + 0.45 * s,
+                opacity: 0.6 + 0.35 * s,
                 smear_dir: Vec2::new(angle.cos(), angle.sin()),
                 smear_px: radius_px * (0.15 + 0.3 * rng.random::<f32>()),
             }
@@ -623,6 +642,8 @@ fn mucus_film(ctx: &Context, a: &ActiveArtifact) -> Film {
 
 /// Mucus colour in linear light: pale yellow-white, lit by the tip.
 const MUCUS_RGB: [f32; 3] = [0.62, 0.58, 0.40];
+/// How the film tints what shows through it.
+const MUCUS_TINT: [f32; 3] = [1.0, 0.97, 0.82];
 
 fn draw_mucus(ctx: &Context, film: &Film, img: &[u8]) -> Vec<u8> {
     if film.blobs.is_empty() && film.strands.is_empty() {
@@ -638,12 +659,16 @@ fn draw_mucus(ctx: &Context, film: &Film, img: &[u8]) -> Vec<u8> {
             if d.x.abs() >= reach || d.y.abs() >= reach {
                 continue;
             }
-            let wobble = b.perlin.get([
-                f64::from(p.x / (0.4 * b.radius_px)),
-                f64::from(p.y / (0.4 * b.radius_px)),
-            ]) as f32;
-            let edge = 1.0 - d.length() / b.radius_px + 0.35 * wobble;
-            let alpha = b.opacity * smoothstep(0.0, 0.3, edge);
+            // A lumpy outline: two octaves of noise at the blob's scale.
+            let at = |scale: f32| {
+                b.perlin.get([
+                    f64::from(p.x / (scale * b.radius_px)),
+                    f64::from(p.y / (scale * b.radius_px)),
+                ]) as f32
+            };
+            let wobble = 0.7 * at(0.9) + 0.3 * at(0.3);
+            let edge = 1.0 - d.length() / b.radius_px + 0.3 * wobble;
+            let alpha = b.opacity * smoothstep(0.0, 0.5, edge);
             if alpha <= 0.0 {
                 continue;
             }
@@ -656,7 +681,9 @@ fn draw_mucus(ctx: &Context, film: &Film, img: &[u8]) -> Vec<u8> {
                     *s += x / 9.0;
                 }
             }
-            let film_rgb = [0, 1, 2].map(|k| 0.6 * smear[k] + 0.5 * MUCUS_RGB[k]);
+            // A thin film: mostly the smeared view, brightened by the light it scatters and
+            // tinted yellow.
+            let film_rgb = [0, 1, 2].map(|k| 1.05 * smear[k] * MUCUS_TINT[k] + 0.12 * MUCUS_RGB[k]);
             let under = colour.unwrap_or_else(|| lin.at(u, v));
             // The smear shows through the whole film; the film's own colour follows alpha.
             colour = Some(lerp3(under, film_rgb, alpha.min(1.0)));
@@ -749,8 +776,8 @@ fn red_out(ctx: &Context, intensity: f32, img: &[u8]) -> Vec<u8> {
     per_pixel(img, ctx.w, |u, v, p| {
         let b = blurred.px[p];
         let y = 0.2126 * b[0] + 0.7152 * b[1] + 0.0722 * b[2];
-        let glow = 0.35 + 0.9 * y;
-        let red = [0.95 * glow, 0.14 * glow, 0.04 * glow];
+        let glow = 0.25 + 0.75 * y;
+        let red = [0.85 * glow, 0.05 * glow, 0.012 * glow];
         Some(lerp3(lin.at(u, v), red, s))
     })
 }

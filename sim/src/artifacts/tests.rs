@@ -293,7 +293,7 @@ fn all_kinds_together_change_only_masked_pixels() {
     assert_eq!(out.kinds, DRAWN.to_vec());
 }
 
-/// Two regions (the lower middle and the right half, where the near wall is): nothing changes
+/// Three regions (the lower middle, the right half where the near wall is, the left half): nothing changes
 /// outside them, and each kind draws inside at least one.
 #[test]
 fn regions_limit_every_kind_that_takes_one() {
@@ -303,7 +303,11 @@ fn regions_limit_every_kind_that_takes_one() {
     let (w, h) = (frame.width as usize, frame.height as usize);
     for kind in DRAWN.into_iter().filter(|k| k.takes_region()) {
         let mut inside = 0;
-        for region in [[0.25f32, 0.5, 0.75, 1.0], [0.5, 0.0, 1.0, 1.0]] {
+        for region in [
+            [0.25f32, 0.5, 0.75, 1.0],
+            [0.5, 0.0, 1.0, 1.0],
+            [0.0, 0.0, 0.5, 1.0],
+        ] {
             let out = apply(&input(&camera, frame), &[active(kind, 1.0, Some(region))]);
             for v in 0..h {
                 for u in 0..w {
