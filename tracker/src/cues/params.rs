@@ -120,7 +120,12 @@ impl Default for DepthNoiseParams {
 /// depth map around the landmark); misses and position errors are temporally correlated (each
 /// landmark keeps a latent AR(1) state), as a video model's are. False alarms name invisible
 /// landmarks. Sibling branches swap identities for episodes of several frames. Under
-/// degradation, scores collapse and positions wander.
+/// degradation, scores collapse and positions wander, and a few confident false alarms
+/// (garbage) appear.
+///
+/// What is emitted: every visible landmark (a miss is emitted with a low score, 0.05–0.45,
+/// a detection with 0.7–1.0, both before any collapse) and the false alarms; an absent
+/// landmark means score 0.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LandmarkNoiseParams {
@@ -157,6 +162,9 @@ pub struct LandmarkNoiseParams {
     pub collapse_coverage: f64,
     /// Gain on the position noise on a fully degraded frame. 1..=50.
     pub degraded_position_gain: f64,
+    /// Expected confident false alarms per fully degraded frame (scaled by the degradation
+    /// severity): garbage that does not collapse, naming random invisible landmarks. 0..=20.
+    pub degraded_false_alarm_rate: f64,
 }
 
 impl Default for LandmarkNoiseParams {
@@ -176,6 +184,7 @@ impl Default for LandmarkNoiseParams {
             degraded_collapse: 0.8,
             collapse_coverage: 0.3,
             degraded_position_gain: 4.0,
+            degraded_false_alarm_rate: 0.2,
         }
     }
 }
@@ -336,6 +345,12 @@ impl LandmarkNoiseParams {
                 self.degraded_position_gain,
                 1.0,
                 50.0,
+            ),
+            (
+                "landmarks.degraded_false_alarm_rate",
+                self.degraded_false_alarm_rate,
+                0.0,
+                20.0,
             ),
         ] {
             check_f64(field, v, lo, hi)?;

@@ -120,6 +120,21 @@ fn normal_cdf(x: f64) -> f64 {
     }
 }
 
+/// A Poisson draw of mean `rate` (Knuth's product method), capped at `max`.
+fn poisson(rate: f64, max: usize, rng: &mut Stream) -> usize {
+    if rate <= 0.0 || max == 0 {
+        return 0;
+    }
+    let threshold = (-rate).exp();
+    let mut product: f64 = rng.random();
+    let mut count = 0usize;
+    while product > threshold && count < max {
+        count += 1;
+        product *= rng.random::<f64>();
+    }
+    count
+}
+
 fn logistic(x: f64) -> f64 {
     1.0 / (1.0 + (-x).exp())
 }
@@ -696,22 +711,20 @@ impl PerturbedCues {
                 v: (f64::from(label.v) + sigma * lat.dy).clamp(0.0, f64::from(fh - 1)) as f32,
             });
         }
-        // False alarms: a Poisson number of invisible landmarks, at random places.
-        if p.false_alarm_rate > 0.0 && !invisible.is_empty() {
-            let threshold = (-p.false_alarm_rate).exp();
-            let mut product: f64 = rng.random();
-            let mut count = 0usize;
-            while product > threshold && count < invisible.len() {
-                count += 1;
-                product *= rng.random::<f64>();
-            }
+        // False alarms: a Poisson number of invisible landmarks at random places; those of the
+        // clear view collapse with the frame, the garbage of degradation does not.
+        let collapse = 1.0 - p.degraded_collapse * severity;
+        for (rate, score_gain) in [
+            (p.false_alarm_rate, collapse),
+            (p.degraded_false_alarm_rate * severity, 1.0),
+        ] {
+            let count = poisson(rate, invisible.len(), rng);
             for _ in 0..count {
                 let pick = rng.random_range(0..invisible.len());
                 let name = invisible.swap_remove(pick);
                 let radius = 0.45 * wf * rng.random::<f64>().sqrt();
                 let angle = rng.random_range(0.0..std::f64::consts::TAU);
-                let score =
-                    (0.5 + 0.4 * rng.random::<f64>()) * (1.0 - p.degraded_collapse * severity);
+                let score = (0.5 + 0.4 * rng.random::<f64>()) * score_gain;
                 let cx = (wf - 1.0) * 0.5;
                 let cy = (f64::from(fh) - 1.0) * 0.5;
                 detections.push(LandmarkDetection {

@@ -472,6 +472,35 @@ fn misses_grow_with_distance_and_degraded_frames_collapse() {
     let degraded = positives(20.0, true);
     assert!(degraded < 0.05, "degraded detection rate {degraded}");
 
+    // False alarms name the invisible landmark C: on clear frames at the false-alarm rate, on
+    // degraded ones as confident garbage at the degraded rate (one candidate, so the share of
+    // frames is 1 − e^(−rate)).
+    let garbage = |degraded: bool| {
+        let frame = Siblings::new(20.0);
+        let mut s = PerturbedCues::new(&p, SYN_PX, SYN_PX, 12).expect("valid");
+        (0..2000)
+            .filter(|&k| {
+                s.cues(&input(k, Some(frame.truth(degraded))))
+                    .expect("cues")
+                    .landmarks
+                    .iter()
+                    .any(|d| d.branch == "C" && d.score >= LANDMARK_SCORE_THRESHOLD)
+            })
+            .count() as f64
+            / 2000.0
+    };
+    let expected_clear = 1.0 - (-p.landmarks.false_alarm_rate).exp();
+    let expected_degraded = 1.0 - (-p.landmarks.degraded_false_alarm_rate).exp();
+    let (clear, degraded) = (garbage(false), garbage(true));
+    assert!(
+        (clear - expected_clear).abs() < 0.02,
+        "{clear} vs {expected_clear}"
+    );
+    assert!(
+        (degraded - expected_degraded).abs() < 0.03,
+        "{degraded} vs {expected_degraded}"
+    );
+
     // On the airway: degraded frames lose almost all true positives, and positions wander.
     let fx = fixture();
     let mut s = PerturbedCues::new(&p, FRAME_PX, FRAME_PX, 2)
@@ -695,6 +724,9 @@ fn params_validation_names_field_value_and_range() {
         }),
         ("landmarks.degraded_position_gain", |p| {
             p.landmarks.degraded_position_gain = 0.0
+        }),
+        ("landmarks.degraded_false_alarm_rate", |p| {
+            p.landmarks.degraded_false_alarm_rate = -1.0
         }),
     ];
     for (field, spoil) in cases {
