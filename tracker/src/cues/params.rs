@@ -6,6 +6,14 @@
 //! fit of about 0.08 (EndoOmni reports 0.034–0.097 zero-shot) and a landmark F1 of about 0.9
 //! (EndoMamba reports about 0.96 after fine-tuning on real video; simulated cues are kept a
 //! little worse so that the tracker is not tested against a better detector than it will get).
+//!
+//! Measured with the defaults by `cargo test -p bronchosim-tracker --lib
+//! cues::tests::defaults_are_calibrated -- --nocapture` (adult airway seed 7, 0.9 mm mesh, 30
+//! clean 128×128 frames along trachea → RMB → RIB): AbsRel 0.086 and 0.070 for cue seeds 1 and
+//! 2 (mean 0.078); landmark F1 0.911 (precision 0.956, recall 0.871) over the frames seen ten
+//! times with seed 3. Misses dominate the recall: from the upper trachea the paper's
+//! visibility rule already counts RMB, LMB, RUL and RIB as visible at 120–150 mm, where a
+//! detector often fails.
 
 use serde::{Deserialize, Serialize};
 
