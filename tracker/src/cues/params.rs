@@ -6,6 +6,14 @@
 //! fit of about 0.08 (EndoOmni reports 0.034–0.097 zero-shot) and a landmark F1 of about 0.9
 //! (EndoMamba reports about 0.96 after fine-tuning on real video; simulated cues are kept a
 //! little worse so that the tracker is not tested against a better detector than it will get).
+//!
+//! Measured with the defaults by `cargo test -p bronchosim-tracker --lib
+//! cues::tests::defaults_are_calibrated -- --nocapture` (adult airway seed 7, 0.9 mm mesh, 30
+//! clean 128×128 frames along trachea → RMB → RIB): AbsRel 0.086 and 0.070 for cue seeds 1 and
+//! 2 (mean 0.078); landmark F1 0.911 (precision 0.956, recall 0.871) over the frames seen ten
+//! times with seed 3. Misses dominate the recall: from the upper trachea the paper's
+//! visibility rule already counts RMB, LMB, RUL and RIB as visible at 120–150 mm, where a
+//! detector often fails.
 
 use serde::{Deserialize, Serialize};
 
@@ -120,7 +128,12 @@ impl Default for DepthNoiseParams {
 /// depth map around the landmark); misses and position errors are temporally correlated (each
 /// landmark keeps a latent AR(1) state), as a video model's are. False alarms name invisible
 /// landmarks. Sibling branches swap identities for episodes of several frames. Under
-/// degradation, scores collapse and positions wander.
+/// degradation, scores collapse and positions wander, and a few confident false alarms
+/// (garbage) appear.
+///
+/// What is emitted: every visible landmark (a miss is emitted with a low score, 0.05–0.45,
+/// a detection with 0.7–1.0, both before any collapse) and the false alarms; an absent
+/// landmark means score 0.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LandmarkNoiseParams {
@@ -157,6 +170,9 @@ pub struct LandmarkNoiseParams {
     pub collapse_coverage: f64,
     /// Gain on the position noise on a fully degraded frame. 1..=50.
     pub degraded_position_gain: f64,
+    /// Expected confident false alarms per fully degraded frame (scaled by the degradation
+    /// severity): garbage that does not collapse, naming random invisible landmarks. 0..=20.
+    pub degraded_false_alarm_rate: f64,
 }
 
 impl Default for LandmarkNoiseParams {
@@ -176,6 +192,7 @@ impl Default for LandmarkNoiseParams {
             degraded_collapse: 0.8,
             collapse_coverage: 0.3,
             degraded_position_gain: 4.0,
+            degraded_false_alarm_rate: 0.2,
         }
     }
 }
@@ -336,6 +353,12 @@ impl LandmarkNoiseParams {
                 self.degraded_position_gain,
                 1.0,
                 50.0,
+            ),
+            (
+                "landmarks.degraded_false_alarm_rate",
+                self.degraded_false_alarm_rate,
+                0.0,
+                20.0,
             ),
         ] {
             check_f64(field, v, lo, hi)?;
