@@ -16,6 +16,12 @@
 //! marching tetrahedra to give a closed surface; the Lipschitz culling only decides how much work
 //! is skipped, never whether the mesh closes.
 //!
+//! Inside a refined coarse cube most fine grid points lie far enough from the surface that a
+//! coarse grid point of the same hash cell proves their sign by the same Lipschitz bound; they
+//! are not evaluated (about half of all evaluations on the adult tree), and only the corners of
+//! crossed edges get exact values. A proved sign is the true sign, so the mesh is the one every
+//! point's evaluation would give.
+//!
 //! Each cube is split into six tetrahedra around its main diagonal (0,0,0)–(1,1,1). The face
 //! diagonals this uses run the same way in neighbouring cubes, so all tetrahedra meet face to
 //! face and every lattice edge is one of seven directions from its lower end. A surface vertex is
@@ -397,29 +403,94 @@ fn process_brick(field: &LumenField, key: u64, forced: u64) -> BrickOut {
     // Beyond this the noise cannot flip a sign or matter to refinement, so it is skipped.
     let noise_band_mm = refine_mm + 2.0 * amp;
 
+    // Grid values: NaN = not yet known, ±∞ = only the sign is known (proved from a coarse
+    // neighbour, see `sign_or_value`), otherwise the exact field value.
     let mut val = [f32::NAN; N * N * N];
-    let mut evaluations = 0u64;
-    let mut eval = |x: i32, y: i32, z: i32, val: &mut [f32; N * N * N]| {
+    let evaluations = std::cell::Cell::new(0u64);
+    let count = || evaluations.set(evaluations.get() + 1);
+    let slot_of = |x: i32, y: i32, z: i32| {
+        (((x / CELL) as usize * NC) + (y / CELL) as usize) * NC + (z / CELL) as usize
+    };
+    // The field at a brick-local grid point, with the plan of the cell that owns it.
+    let compute = |x: i32, y: i32, z: i32| -> f32 {
+        let p = Vec3::new(
+            (base[0] + x) as f32 * h,
+            (base[1] + y) as f32 * h,
+            (base[2] + z) as f32 * h,
+        );
+        let v = match plans[slot_of(x, y, z)] {
+            Some(plan) => field.eval_plan(plan, p, noise_band_mm).0,
+            None => LumenField::FAR_MM,
+        };
+        if v == 0.0 { 1e-12 * h } else { v }
+    };
+    let eval = |x: i32, y: i32, z: i32, val: &mut [f32; N * N * N]| {
         let i = pidx(x, y, z);
-        if val[i].is_nan() {
-            let slot =
-                (((x / CELL) as usize * NC) + (y / CELL) as usize) * NC + (z / CELL) as usize;
-            let p = Vec3::new(
-                (base[0] + x) as f32 * h,
-                (base[1] + y) as f32 * h,
-                (base[2] + z) as f32 * h,
-            );
-            let mut v = match plans[slot] {
-                Some(plan) => field.eval_plan(plan, p, noise_band_mm).0,
-                None => LumenField::FAR_MM,
-            };
-            if v == 0.0 {
-                v = 1e-12 * h;
-            }
-            val[i] = v;
-            evaluations += 1;
+        if !val[i].is_finite() {
+            val[i] = compute(x, y, z);
+            count();
         }
         val[i]
+    };
+    // The sign of the field at a grid point (as ±∞) when a coarse grid point of the same hash
+    // cell proves it, else its exact value. The field of one plan is `lipschitz`-Lipschitz apart
+    // from the undulation, which moves values by at most its amplitude (twice, between two
+    // points), so a coarse value further than `lipschitz × distance + 2 × amplitude` from zero
+    // fixes the sign here. Where the proof holds the sign is the true one, so the mesh is the
+    // same as with every point evaluated; the exact value is fetched later only for the corners
+    // of crossed edges. The proof uses only global lattice values and the owning cell's plan,
+    // so a point shared by two bricks gets the same sign in both.
+    let sign_or_value = |x: i32, y: i32, z: i32, val: &mut [f32; N * N * N]| -> f32 {
+        let i = pidx(x, y, z);
+        if !val[i].is_nan() {
+            return val[i];
+        }
+        let odd = [x & 1, y & 1, z & 1];
+        let n_odd = odd[0] + odd[1] + odd[2];
+        if n_odd > 0 {
+            let lipschitz = plans[slot_of(x, y, z)].map_or(1.0, |p| p.lipschitz);
+            let bound = lipschitz * (n_odd as f32).sqrt() * h + 2.0 * amp + 1e-3 * h;
+            // The coarse points around (x, y, z) inside its cell, low corner first.
+            for c in 0..8u8 {
+                let o = corner(c);
+                if (o[0] > odd[0]) || (o[1] > odd[1]) || (o[2] > odd[2]) {
+                    continue;
+                }
+                let q = [
+                    x - odd[0] + 2 * o[0],
+                    y - odd[1] + 2 * o[1],
+                    z - odd[2] + 2 * o[2],
+                ];
+                // Stay in the owning cell (cells start at multiples of CELL, bricks too).
+                if (o[0] == 1 && q[0] % CELL == 0)
+                    || (o[1] == 1 && q[1] % CELL == 0)
+                    || (o[2] == 1 && q[2] % CELL == 0)
+                {
+                    continue;
+                }
+                let qi = pidx(q[0], q[1], q[2]);
+                let vq = if val[qi].is_finite() {
+                    val[qi]
+                } else {
+                    let v = compute(q[0], q[1], q[2]);
+                    val[qi] = v;
+                    count();
+                    v
+                };
+                if vq.abs() > bound {
+                    val[i] = if vq < 0.0 {
+                        f32::NEG_INFINITY
+                    } else {
+                        f32::INFINITY
+                    };
+                    return val[i];
+                }
+            }
+        }
+        let v = compute(x, y, z);
+        val[i] = v;
+        count();
+        v
     };
 
     // Coarse sampling of the cells the surface can reach, and the initial refinement.
@@ -469,7 +540,7 @@ fn process_brick(field: &LumenField, key: u64, forced: u64) -> BrickOut {
             for x in 0..3 {
                 for y in 0..3 {
                     for z in 0..3 {
-                        eval(o[0] + x, o[1] + y, o[2] + z, &mut val);
+                        sign_or_value(o[0] + x, o[1] + y, o[2] + z, &mut val);
                     }
                 }
             }
@@ -596,6 +667,19 @@ fn process_brick(field: &LumenField, key: u64, forced: u64) -> BrickOut {
             if mask == 0 || mask == 0xff {
                 continue;
             }
+            // Exact values at the corners of crossed tetrahedron edges (corner pairs whose bits
+            // nest, see `TETS`), where only the sign was known.
+            for k in 0..8u8 {
+                if f[k as usize].is_finite() {
+                    continue;
+                }
+                let crossed = (0..8u8)
+                    .any(|j| (j & k == j || j & k == k) && ((mask >> j) & 1) != ((mask >> k) & 1));
+                if crossed {
+                    let o = corner(k);
+                    f[k as usize] = eval(cube[0] + o[0], cube[1] + o[1], cube[2] + o[2], &mut val);
+                }
+            }
             for tet in &TETS {
                 let mut tmask = 0usize;
                 for (i, &v) in tet.iter().enumerate() {
@@ -661,7 +745,7 @@ fn process_brick(field: &LumenField, key: u64, forced: u64) -> BrickOut {
         owned_r,
         tris,
         requests: requests.into_iter().collect(),
-        evaluations,
+        evaluations: evaluations.get(),
     }
 }
 

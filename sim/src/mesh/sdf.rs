@@ -14,7 +14,7 @@
 //!    polynomial smooth minimum whose blend radius is `blend_fraction` × the smallest radius
 //!    meeting there, so the carina is rounded and there are no cracks. Branches that do not meet
 //!    are joined by a hard minimum: two neighbouring but unrelated airways never grow a bridge.
-//! 4. A low-amplitude mucosal undulation (two octaves of OpenSimplex noise, seeded from
+//! 4. A low-amplitude mucosal undulation (one octave of OpenSimplex noise, seeded from
 //!    `seed::stream(tree.seed, "mesh.noise", 0)`, clamped to ±1) is added last.
 //!
 //! Every modulation only pushes the wall inwards by a small fraction of the radius, so each
@@ -139,11 +139,14 @@ pub(crate) struct Cell {
     pub(crate) plan: Plan,
 }
 
-/// Mucosal undulation: two octaves of seeded OpenSimplex noise.
+/// Mucosal undulation: one octave of seeded OpenSimplex noise.
+///
+/// One octave, not two: at the default 0.06 mm amplitude a second octave (half the amplitude,
+/// twice the frequency) would move the wall by 0.02 mm, a twentieth of a voxel, which the grid
+/// cannot show, while it cost a seventh of the field evaluation time.
 #[derive(Clone, Debug)]
 struct Undulation {
-    coarse: OpenSimplex,
-    fine: OpenSimplex,
+    noise: OpenSimplex,
     frequency_per_mm: f64,
     amplitude_mm: f32,
 }
@@ -152,8 +155,7 @@ impl Undulation {
     fn value_mm(&self, p: Vec3) -> f32 {
         let f = self.frequency_per_mm;
         let q = [f64::from(p.x) * f, f64::from(p.y) * f, f64::from(p.z) * f];
-        let q2 = [q[0] * 2.0, q[1] * 2.0, q[2] * 2.0];
-        let n = (self.coarse.get(q) + 0.5 * self.fine.get(q2)) / 1.5;
+        let n = self.noise.get(q);
         // Clamped so that the amplitude is a hard bound, which the extractor's culling relies on.
         n.clamp(-1.0, 1.0) as f32 * self.amplitude_mm
     }
@@ -298,8 +300,7 @@ impl LumenField {
         let undulation = (amplitude_mm > 0.0).then(|| {
             let mut rng = seed::stream(tree.seed, "mesh.noise", 0);
             Undulation {
-                coarse: OpenSimplex::new(rng.random()),
-                fine: OpenSimplex::new(rng.random()),
+                noise: OpenSimplex::new(rng.random()),
                 frequency_per_mm: f64::from(params.mucosa_frequency_per_mm),
                 amplitude_mm,
             }

@@ -574,7 +574,7 @@ fn single_point_branch_is_a_sphere() {
     assert_eq!(r.genus(), Some(0));
     for p in &mesh.positions_mm {
         let d = p.distance(Vec3::new(1.0, 2.0, 3.0)) - 1.5;
-        assert!(d.abs() < 0.1 * 0.375, "{d}");
+        assert!(d.abs() < 0.1 * smooth_params().voxel_mm, "{d}");
     }
 }
 
