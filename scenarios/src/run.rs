@@ -19,7 +19,7 @@ use bronchosim::artifacts::DegradedThresholds;
 use bronchosim::dataset::{DatasetError, write_atomic};
 use bronchosim::pose::{StampedPose, to_tum};
 use bronchosim_tracker::cues::{
-    CueInput, CueQuality, CueSource, CueTruth, PerturbedCues, RgbFrame,
+    CueInput, CueQuality, CueQualitySummary, CueSource, CueTruth, PerturbedCues, RgbFrame,
 };
 use bronchosim_tracker::metrics::{FrameFlags, RunMetrics, frame_errors};
 use bronchosim_tracker::{Tracker, TrackerMap};
@@ -154,17 +154,6 @@ pub struct TrajectoryFigures {
     pub angle_mean_deg: f64,
 }
 
-/// The cue calibration measured on this run's clean frames.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct CueFigures {
-    /// AbsRel of the depth cue after a least-squares scale-and-shift fit.
-    pub depth_absrel: Option<f64>,
-    /// F1 of the landmark detections.
-    pub landmark_f1: Option<f64>,
-    /// Clean frames these were measured on.
-    pub clean_frames: usize,
-}
-
 /// `metrics.json`.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct RunReport {
@@ -203,8 +192,8 @@ pub struct RunReport {
     pub ms_per_frame: Timing,
     /// Cost evaluations per frame.
     pub evaluations_per_frame: Timing,
-    /// Cue calibration.
-    pub cue_quality: CueFigures,
+    /// Cue calibration: AbsRel and F1 on clean frames (the calibration figures) and on all.
+    pub cue_quality: CueQualitySummary,
     /// `[expect]` bounds the run missed (empty = passed).
     pub expect_missed: Vec<Miss>,
 }
@@ -418,11 +407,7 @@ pub fn run(
         recovery_frames: metrics.recovery_frames.clone(),
         ms_per_frame: Timing::of(&ms),
         evaluations_per_frame: Timing::of(&evals),
-        cue_quality: CueFigures {
-            depth_absrel: quality.depth_absrel(),
-            landmark_f1: quality.landmark_f1(),
-            clean_frames: quality.clean_frames(),
-        },
+        cue_quality: quality.summary(),
         expect_missed: scenario.expect.check(&observed),
     };
 

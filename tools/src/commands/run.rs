@@ -104,16 +104,23 @@ pub fn run(args: &RunArgs) -> CliResult {
             .join(", ")
     );
     println!(
-        "  tracking {:.1} ms/frame median ({:.1} p95), {:.0} cost evaluations/frame; cues: depth \
-         AbsRel {}, landmark F1 {}",
+        "  tracking {:.1} ms/frame median ({:.1} p95), {:.0} cost evaluations/frame; cues on {} \
+         clean frames: depth AbsRel {}, landmark F1 {} (all frames: {}, {})",
         r.ms_per_frame.median,
         r.ms_per_frame.p95,
         r.evaluations_per_frame.median,
+        r.cue_quality.clean_frames,
         r.cue_quality
             .depth_absrel
             .map_or_else(|| "n/a".to_owned(), |v| format!("{v:.3}")),
         r.cue_quality
             .landmark_f1
+            .map_or_else(|| "n/a".to_owned(), |v| format!("{v:.3}")),
+        r.cue_quality
+            .depth_absrel_all
+            .map_or_else(|| "n/a".to_owned(), |v| format!("{v:.3}")),
+        r.cue_quality
+            .landmark_f1_all
             .map_or_else(|| "n/a".to_owned(), |v| format!("{v:.3}")),
     );
     println!("  -> {}", summary.out_dir.display());

@@ -15,12 +15,15 @@
 //!   the true position, otherwise a false positive; each visible true landmark without a
 //!   matching positive is a false negative. Precision, recall and F1 pool the counts over
 //!   frames.
-//! - **Clean frames**: not degraded, no artifact bit set, and motion blur under 1 pixel. The
+//! - **Clean frames**: not degraded, motion blur under 1 pixel, and no artifact bit set but
+//!   sensor noise, compression and the sub-pixel blur of the normal exposure (every real video
+//!   has those; a network's published accuracy is measured on such frames). The
 //!   calibration figures ([`CueQuality::depth_absrel`], [`CueQuality::landmark_f1`]) use clean
 //!   frames only; the `_all` variants use every frame.
 
 use serde::{Deserialize, Serialize};
 
+use bronchosim::artifacts::ArtifactKind;
 use bronchosim::labels::FrameLabels;
 
 use super::{CueTruth, Cues, DepthCue, DepthKind, LandmarkDetection};
@@ -169,10 +172,19 @@ pub fn landmark_counts(
     counts
 }
 
+/// Artifact bits a clean frame may carry: sensor noise, compression and motion blur (whose
+/// length is bounded by [`CLEAN_MAX_BLUR_PX`] instead).
+pub fn clean_bits() -> u16 {
+    ArtifactKind::Noise.mask_bit()
+        | ArtifactKind::Compression.mask_bit()
+        | ArtifactKind::MotionBlur.mask_bit()
+}
+
 /// Whether a frame counts as clean for the calibration figures (module doc).
 pub fn is_clean(truth: &CueTruth<'_>) -> bool {
+    let allowed = clean_bits();
     !truth.degraded
-        && truth.artifact_mask.iter().all(|&m| m == 0)
+        && truth.artifact_mask.iter().all(|&m| m & !allowed == 0)
         && truth.blur_px.abs() < CLEAN_MAX_BLUR_PX
 }
 

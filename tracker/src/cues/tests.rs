@@ -559,6 +559,13 @@ fn occluding_masks_collapse_detections_and_give_wrong_depth() {
     let a = cues.landmarks.iter().find(|d| d.branch == "A").expect("A");
     assert!(a.score < LANDMARK_SCORE_THRESHOLD, "{a:?}");
     assert!(!is_clean(&t));
+    // Sensor noise and compression are in every real video: such frames stay clean.
+    let grain = vec![ArtifactKind::Noise.mask_bit() | ArtifactKind::Compression.mask_bit(); n];
+    let t_grain = CueTruth {
+        artifact_mask: &grain,
+        ..frame.truth(false)
+    };
+    assert!(is_clean(&t_grain));
 
     // Red-out: the whole frame reads as a flat near wall.
     let red = vec![ArtifactKind::RedOut.mask_bit(); n];
