@@ -13,7 +13,7 @@
 //! on-CPU time (`/proc/thread-self/schedstat`, which a shared, overloaded machine inflates far
 //! less than wall time), mean evaluations per frame, and SR-5.
 //!
-//! Run: `cargo bench -p bronchosim-tracker --bench track`
+//! Run: `cargo bench -p bronchosim-tracker --bench track` (`TRACK_DEFAULTS_ONLY=1` skips the sweep).
 
 use std::hint::black_box;
 use std::time::Instant;
@@ -198,7 +198,13 @@ fn bench(c: &mut Criterion) {
         .map(|p| perfect_cues(&map, &camera, p))
         .collect();
     let defaults = TrackerParams::default();
-    for (w, budget) in [(12, 60), (16, 40), (16, 80), (24, 60), (32, 60)] {
+    // `TRACK_DEFAULTS_ONLY=1` skips the grid/budget sweep (a quicker check of the defaults).
+    let sweep: &[(u32, usize)] = if std::env::var_os("TRACK_DEFAULTS_ONLY").is_some() {
+        &[]
+    } else {
+        &[(12, 60), (16, 40), (16, 80), (24, 60), (32, 60)]
+    };
+    for &(w, budget) in sweep {
         let params = TrackerParams {
             cost_width: w,
             cost_height: w,

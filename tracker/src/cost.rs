@@ -114,7 +114,8 @@ pub struct CostModel {
     diagonal_px: f64,
     renderer: DepthRenderer,
     depth_mm: Vec<f32>,
-    order: Vec<(f32, usize)>,
+    /// Samples of one landmark that pass the cheap visibility tests: distance, index, pixel.
+    order: Vec<(f32, usize, Vec2)>,
     /// How many evaluations have been made.
     evaluations: usize,
 }
@@ -309,10 +310,13 @@ impl CostModel {
         }
     }
 
-    /// Where landmark `index` projects from `pose`: the same rule, order and tests as
-    /// [`bronchosim::labels::LandmarkSet::project`] (furthest visible sample first, ties by
-    /// sample index; range, near plane, lens validity, image bounds, wall occlusion), for one
-    /// landmark and reusing the sort buffer.
+    /// Where landmark `index` projects from `pose`: the same rule and result as
+    /// [`bronchosim::labels::LandmarkSet::project`] (the furthest sample, ties by sample index,
+    /// that passes range, near plane, lens validity, image bounds and wall occlusion), for one
+    /// landmark and reusing the buffer. Cheaper in the same result: the cheap tests run on every
+    /// sample first, so that only the samples that pass them are sorted (a search's candidates
+    /// see a few of a branch's samples; sorting all of them dominated the term) and ray-tested
+    /// for occlusion, furthest first, stopping at the first visible one.
     fn project(
         &mut self,
         map: &TrackerMap,
@@ -325,20 +329,11 @@ impl CostModel {
         let (near, far) = (camera.near_mm as f32, camera.far_mm as f32);
         let eye = pose.translation_mm;
         self.order.clear();
-        self.order.extend(
-            lm.samples_mm
-                .iter()
-                .enumerate()
-                .map(|(i, p)| (p.distance(eye), i)),
-        );
-        self.order
-            .sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-        let bvh = &map.scene().bvh;
-        for &(distance_mm, i) in &self.order {
+        for (i, &p_world) in lm.samples_mm.iter().enumerate() {
+            let distance_mm = p_world.distance(eye);
             if distance_mm > far {
                 continue;
             }
-            let p_world = lm.samples_mm[i];
             let p_camera = camera_from_world.transform_point(p_world);
             if p_camera.z < near {
                 continue;
@@ -349,7 +344,14 @@ impl CostModel {
             if !Lens::in_image(uv, camera.width, camera.height) {
                 continue;
             }
-            let dir = (p_world - eye) / distance_mm.max(f32::MIN_POSITIVE);
+            self.order.push((distance_mm, i, uv));
+        }
+        // Furthest first; ties broken by sample index, as `LandmarkSet::project` orders them.
+        self.order
+            .sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        let bvh = &map.scene().bvh;
+        for &(distance_mm, i, uv) in &self.order {
+            let dir = (lm.samples_mm[i] - eye) / distance_mm.max(f32::MIN_POSITIVE);
             if bvh.occluded(eye, dir, distance_mm * (1.0 - 1e-4)) {
                 continue;
             }
