@@ -61,7 +61,11 @@ fn depth_tile(dir: &Path, index: usize) -> Result<Option<RgbImage>, DatasetError
             .map_err(|e| corrupt(&png, format!("unreadable depth ({e})")))?
             .into_luma16();
         let (w, h) = img.dimensions();
-        (w, h, img.pixels().map(|p| f32::from(p.0[0]) / 100.0).collect())
+        (
+            w,
+            h,
+            img.pixels().map(|p| f32::from(p.0[0]) / 100.0).collect(),
+        )
     } else {
         return Ok(None);
     };
