@@ -53,7 +53,13 @@ swap_onset = 0.0
 fn perfect_cues_track_a_clean_route_within_5_mm() {
     let s = scenario(&format!("{PERFECT_CUES}\n[expect]\nsr5_min = 1.0\n"));
     let root = tempfile::tempdir().expect("tempdir");
-    let summary = run(&s, &root.path().join("run"), &RunOptions::default(), &|_| {}).expect("run");
+    let summary = run(
+        &s,
+        &root.path().join("run"),
+        &RunOptions::default(),
+        &|_| {},
+    )
+    .expect("run");
     let r = &summary.report;
     assert_eq!(r.sr5, 1.0, "{r:#?}");
     assert!(r.expect_missed.is_empty());
@@ -80,11 +86,18 @@ fn a_clean_route_tracks_and_the_files_agree_with_the_metrics() {
     let gt = read_tum(&out.join("gt.tum")).expect("gt.tum");
     let est = read_tum(&out.join("est.tum")).expect("est.tum");
     let m = TrajectoryMetrics::from_errors(&frame_errors(&gt, &est)).expect("metrics");
-    assert!((m.ate_mean_mm - r.ate_mean_mm).abs() < 1e-3, "{} vs {}", m.ate_mean_mm, r.ate_mean_mm);
+    assert!(
+        (m.ate_mean_mm - r.ate_mean_mm).abs() < 1e-3,
+        "{} vs {}",
+        m.ate_mean_mm,
+        r.ate_mean_mm
+    );
     assert_eq!(m.sr5, r.sr5);
     let csv = std::fs::read_to_string(out.join("errors.csv")).expect("errors.csv");
     assert_eq!(csv.lines().count(), 46);
-    assert!(csv.starts_with("index,t,error_mm,angle_deg,degraded,branch_true,branch_est,cost,reinit"));
+    assert!(
+        csv.starts_with("index,t,error_mm,angle_deg,degraded,branch_true,branch_est,cost,reinit")
+    );
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).expect("json"))
             .expect("metrics.json");

@@ -105,7 +105,10 @@ fn refuses_a_non_empty_folder_and_bad_routes_write_nothing() {
     generate(&s, &out, &forced, &|_| {}).expect("forced");
     assert_eq!(std::fs::read(out.join("notes.txt")).expect("kept"), b"mine");
 
-    let text = generation_scenario(6).replace(r#"["Trachea", "RMB", "RIB"]"#, r#"["Trachea", "LMB", "RIB"]"#);
+    let text = generation_scenario(6).replace(
+        r#"["Trachea", "RMB", "RIB"]"#,
+        r#"["Trachea", "LMB", "RIB"]"#,
+    );
     let bad = bronchosim_scenarios::from_str(&text, "bad.toml").expect("names are valid");
     let fresh = root.path().join("fresh");
     let err = generate(&bad, &fresh, &GenerateOptions::default(), &|_| {}).expect_err("route");

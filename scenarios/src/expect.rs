@@ -246,7 +246,9 @@ mod tests {
             sr5_min: Some(1.5),
             ..ExpectSpec::default()
         };
-        assert!(matches!(bad.validate(), Err(Problem::OutOfRange { field, .. }) if field == "expect.sr5_min"));
+        assert!(
+            matches!(bad.validate(), Err(Problem::OutOfRange { field, .. }) if field == "expect.sr5_min")
+        );
         let bad = ExpectSpec {
             reinit_min: Some(3),
             reinit_max: Some(2),

@@ -137,7 +137,13 @@ impl GenerateError {
 }
 
 /// The frames of one patient this shard owns.
-fn owned_frames(frames: usize, patients: u32, patient: usize, shard: Shard, chunk: u32) -> Vec<usize> {
+fn owned_frames(
+    frames: usize,
+    patients: u32,
+    patient: usize,
+    shard: Shard,
+    chunk: u32,
+) -> Vec<usize> {
     if patients > 1 {
         if shard.owns(patient) {
             (0..frames).collect()
@@ -245,8 +251,14 @@ impl FrameWriter<'_> {
         }
         if self.wants(Channel::Normals) {
             let (bytes, ext) = match self.scenario.output.normals_format {
-                NormalsFormat::Exr => (images::encode_normals_exr(&clean.normals_camera, w, h)?, "exr"),
-                NormalsFormat::Png => (images::encode_normals_png(&clean.normals_camera, w, h)?, "png"),
+                NormalsFormat::Exr => (
+                    images::encode_normals_exr(&clean.normals_camera, w, h)?,
+                    "exr",
+                ),
+                NormalsFormat::Png => (
+                    images::encode_normals_png(&clean.normals_camera, w, h)?,
+                    "png",
+                ),
             };
             files.push((self.path(&frame_file("normals", index, ext)), bytes));
         }
@@ -282,7 +294,12 @@ fn is_dataset_entry(name: &str) -> bool {
         || FRAME_DIRS.contains(&name)
         || matches!(
             name,
-            "airway.glb" | "airway.json" | "airway.ply" | "camera.json" | "poses.tum" | "frames.jsonl"
+            "airway.glb"
+                | "airway.json"
+                | "airway.ply"
+                | "camera.json"
+                | "poses.tum"
+                | "frames.jsonl"
         )
         || name.starts_with("patient_")
 }
@@ -299,7 +316,11 @@ enum Start {
 
 /// Decides what to do with the output folder before anything is written: start fresh, resume,
 /// or refuse.
-fn prepare_output(dir: &Path, job: &Job, options: &GenerateOptions) -> Result<Start, GenerateError> {
+fn prepare_output(
+    dir: &Path,
+    job: &Job,
+    options: &GenerateOptions,
+) -> Result<Start, GenerateError> {
     if dir.is_file() {
         return Err(GenerateError::Output {
             reason: "--out must be a folder, but a file is there".to_owned(),
@@ -343,9 +364,10 @@ fn prepare_output(dir: &Path, job: &Job, options: &GenerateOptions) -> Result<St
         })?;
         if old != *job {
             return Err(GenerateError::Output {
-                reason: "--resume: the interrupted job in this folder has another scenario, shard, \
+                reason:
+                    "--resume: the interrupted job in this folder has another scenario, shard, \
                          backend or bronchosim version (pass --force to start over)"
-                    .to_owned(),
+                        .to_owned(),
                 path: dir.to_path_buf(),
             });
         }
@@ -388,13 +410,14 @@ pub fn generate(
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<GenerateSummary, GenerateError> {
     scenario.validate()?;
-    let dataset_dir = scenario
-        .output
-        .dataset_dir(out_dir)
-        .map_err(|reason| GenerateError::Output {
-            reason,
-            path: out_dir.to_path_buf(),
-        })?;
+    let dataset_dir =
+        scenario
+            .output
+            .dataset_dir(out_dir)
+            .map_err(|reason| GenerateError::Output {
+                reason,
+                path: out_dir.to_path_buf(),
+            })?;
     let scenario_json = serde_json::to_value(scenario).map_err(|e| Problem::WrongType {
         field: "scenario".to_owned(),
         message: format!("the resolved scenario cannot be written as JSON ({e})"),
@@ -511,20 +534,20 @@ pub fn generate(
         let patient_times: Vec<StageTimes> = todo
             .par_iter()
             .map(|&i| -> Result<StageTimes, GenerateError> {
-            let (files, record, mut t) = writer.frame(&world, &renderer, i)?;
-            let clock = std::time::Instant::now();
-            for (rel, bytes) in &files {
-                write_atomic(&dataset_dir.join(rel), bytes)?;
-            }
-            write_atomic(&record_path(&partial, p, i), record.to_line().as_bytes())?;
-            t.write_ms = clock.elapsed().as_secs_f64() * 1e3;
-            let n = done.fetch_add(1, Ordering::Relaxed) + 1;
-            progress(Progress::Frames {
-                done: n,
-                total: total_now.max(n),
-            });
-            Ok(t)
-        })
+                let (files, record, mut t) = writer.frame(&world, &renderer, i)?;
+                let clock = std::time::Instant::now();
+                for (rel, bytes) in &files {
+                    write_atomic(&dataset_dir.join(rel), bytes)?;
+                }
+                write_atomic(&record_path(&partial, p, i), record.to_line().as_bytes())?;
+                t.write_ms = clock.elapsed().as_secs_f64() * 1e3;
+                let n = done.fetch_add(1, Ordering::Relaxed) + 1;
+                progress(Progress::Frames {
+                    done: n,
+                    total: total_now.max(n),
+                });
+                Ok(t)
+            })
             .collect::<Result<_, _>>()?;
         for t in &patient_times {
             times.add(t);
@@ -548,7 +571,10 @@ pub fn generate(
             lines.push_str(&line);
         }
         if scenario.output.files.contains(&OutputFile::Frames) {
-            write_atomic(&dataset_dir.join(format!("{prefix}frames.jsonl")), lines.as_bytes())?;
+            write_atomic(
+                &dataset_dir.join(format!("{prefix}frames.jsonl")),
+                lines.as_bytes(),
+            )?;
         }
     }
 
@@ -619,7 +645,9 @@ fn write_shared_files(
         .any(|(f, name)| files.contains(f) && !dir.join(name).exists());
     if wanted_airway && missing_airway {
         // `Airway::save` writes all three files (atomically); drop the ones not asked for.
-        let tmp = dataset_dir.join(PARTIAL_DIR).join(format!("airway-{}", prefix.trim_end_matches('/')));
+        let tmp = dataset_dir
+            .join(PARTIAL_DIR)
+            .join(format!("airway-{}", prefix.trim_end_matches('/')));
         world.airway.save(&tmp).map_err(SimulateError::from)?;
         for (file, name) in airway_files {
             let from = tmp.join(name);
@@ -634,7 +662,10 @@ fn write_shared_files(
         let _ = fs::remove_dir_all(&tmp);
     }
     if files.contains(&OutputFile::Camera) {
-        write_atomic(&dir.join("camera.json"), (world.camera.to_json_string() + "\n").as_bytes())?;
+        write_atomic(
+            &dir.join("camera.json"),
+            (world.camera.to_json_string() + "\n").as_bytes(),
+        )?;
     }
     if files.contains(&OutputFile::Poses) {
         let trajectory: Vec<StampedPose> = (0..world.flight.frame_count())

@@ -259,7 +259,10 @@ pub fn run(
     let (renderer, backend, _) = Renderer::new(Backend::Cpu, &world)?;
     let map = TrackerMap::new(&world.airway).map_err(|e| RunError::Tracker(e.to_string()))?;
     let frames = world.flight.frame_count();
-    let initial = world.flight.sample(world.flight.frame_time_s(0)).world_from_camera;
+    let initial = world
+        .flight
+        .sample(world.flight.frame_time_s(0))
+        .world_from_camera;
     let mut tracker = Tracker::new(&map, &world.camera, &params, initial)
         .map_err(|e| RunError::Tracker(e.to_string()))?;
     let mut source = PerturbedCues::new(

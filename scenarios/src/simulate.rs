@@ -3,9 +3,9 @@
 //! sub-frames averaged into motion blur, the artifacts, the ground-truth labels. The training-set
 //! generator encodes these; the closed-loop runner turns them into cues.
 
+use std::path::Path;
 #[cfg(feature = "gpu")]
 use std::sync::Mutex;
-use std::path::Path;
 
 use bronchosim::airway::{Airway, AirwayError};
 use bronchosim::anatomy::{BranchId, grow};
@@ -217,11 +217,20 @@ impl Renderer {
                 ));
             }
         }
-        Ok((Renderer::Cpu(CpuRenderer::new(&world.camera)?), Backend::Cpu, None))
+        Ok((
+            Renderer::Cpu(CpuRenderer::new(&world.camera)?),
+            Backend::Cpu,
+            None,
+        ))
     }
 
     /// Renders the poses in order.
-    pub fn render(&self, world: &PatientWorld, poses: &[Pose], channels: Channels) -> Result<Vec<Frame>, SimulateError> {
+    pub fn render(
+        &self,
+        world: &PatientWorld,
+        poses: &[Pose],
+        channels: Channels,
+    ) -> Result<Vec<Frame>, SimulateError> {
         match self {
             Renderer::Cpu(r) => Ok(poses
                 .iter()
@@ -229,9 +238,9 @@ impl Renderer {
                 .collect()),
             #[cfg(feature = "gpu")]
             Renderer::Gpu(r) => {
-                let mut r = r
-                    .lock()
-                    .map_err(|_| SimulateError::Render("the GPU renderer's lock is poisoned".into()))?;
+                let mut r = r.lock().map_err(|_| {
+                    SimulateError::Render("the GPU renderer's lock is poisoned".into())
+                })?;
                 r.render_batch(poses, channels)
                     .map_err(|e| SimulateError::Render(e.to_string()))
             }
@@ -245,7 +254,6 @@ const RGB_ONLY: Channels = Channels {
     normals: false,
     branch_ids: false,
 };
-
 
 /// One simulated frame: what the camera saw and everything true about it.
 #[derive(Clone, Debug)]

@@ -542,7 +542,7 @@ fn bundled_scenarios_plan() {
         let f =
             plan(&airway, &spec, fps, seed).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         if let FlightKind::Route = spec.kind {
-            // The flight follows its route in order as far as its duration takes it.
+            // The flight follows its route in order, to its end, within its duration.
             let flown = f.route_branches();
             let mut it = flown.iter();
             let reached = spec
@@ -553,10 +553,18 @@ fn bundled_scenarios_plan() {
                     it.any(|b| Some(*b) == want)
                 })
                 .count();
-            assert!(
-                reached >= 2,
-                "{}: reached {reached} route names",
-                path.display()
+            // Every route ends at its last named branch: a duration too short for the route
+            // (or a withdrawal that starts too early) would silently cut it off.
+            assert_eq!(
+                reached,
+                spec.route.len(),
+                "{}: reached {reached} of {} route names (flown {:?})",
+                path.display(),
+                spec.route.len(),
+                flown
+                    .iter()
+                    .filter_map(|b| airway.tree().branch(*b).map(|b| b.name.clone()))
+                    .collect::<Vec<_>>()
             );
         }
         assert!(f.frame_count() > 10, "{}", path.display());

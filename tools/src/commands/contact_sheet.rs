@@ -53,11 +53,12 @@ pub fn run(args: &ContactSheetArgs) -> CliResult {
     }
     let sheet = contact_sheet(&dir, frames, args.columns).bad_input()?;
     let out = args.out.clone().unwrap_or_else(|| {
-        let name = args
-            .dataset
-            .file_name()
-            .map_or_else(|| "dataset".to_owned(), |n| n.to_string_lossy().into_owned());
-        args.dataset.with_file_name(format!("{name}-contact-sheet.png"))
+        let name = args.dataset.file_name().map_or_else(
+            || "dataset".to_owned(),
+            |n| n.to_string_lossy().into_owned(),
+        );
+        args.dataset
+            .with_file_name(format!("{name}-contact-sheet.png"))
     });
     sheet
         .save(&out)
