@@ -35,15 +35,26 @@ macro_rules! bundled {
 }
 
 /// Every bundled file, in the order `list` gives them (the default first, then by name).
-const ENTRIES: [Entry; 8] = bundled![
+const ENTRIES: [Entry; 19] = bundled![
     "quickstart",
     "bubbles-at-carina",
     "breathing-left-lower",
+    "clean-lll",
+    "clean-lul",
+    "clean-rll",
+    "clean-rml",
+    "clean-rul",
     "fast-withdrawal-blur",
     "fisheye",
+    "landmark-swaps",
+    "large-patient",
+    "mucus-on-lens",
+    "over-exposure",
+    "poor-depth-cues",
     "small-patient",
     "survey-both-lungs",
     "wall-contact-red-out",
+    "worst-case",
 ];
 
 impl Entry {
@@ -166,6 +177,25 @@ mod tests {
             let again = from_str(&text, "round trip").unwrap_or_else(|e| panic!("{e}\n{text}"));
             assert_eq!(again, scenario, "{} round-trips", entry.name);
         }
+    }
+
+    /// A file added to `library/` but not to `ENTRIES` would be silently left out.
+    #[test]
+    fn every_file_in_the_folder_is_bundled() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("library");
+        let mut on_disk: Vec<String> = std::fs::read_dir(&dir)
+            .expect("the library folder")
+            .filter_map(Result::ok)
+            .filter_map(|e| {
+                let name = e.file_name().into_string().ok()?;
+                name.strip_suffix(".toml").map(str::to_owned)
+            })
+            .collect();
+        on_disk.sort();
+        let mut bundled: Vec<String> = list().iter().map(|e| e.name.to_owned()).collect();
+        bundled.sort();
+        assert_eq!(on_disk, bundled);
+        assert!(bundled.len() >= 15, "{bundled:?}");
     }
 
     #[test]
