@@ -128,7 +128,7 @@ fn encode_png(
 /// dataset writer can hash it and write it atomically.
 pub fn encode_rgb_png(rgb: &[u8], width: u32, height: u32) -> Result<Vec<u8>, ImageError> {
     check_len("rgb", rgb.len() / 3, width, height)?;
-    if rgb.len() % 3 != 0 {
+    if !rgb.len().is_multiple_of(3) {
         return Err(ImageError::Channel {
             channel: "rgb",
             len: rgb.len(),

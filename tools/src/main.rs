@@ -59,6 +59,10 @@ enum Command {
     ///
     /// Example: bronchosim run --out out/run
     Run(commands::run::RunArgs),
+    /// List the bundled scenario library, or check a scenario file.
+    ///
+    /// Example: bronchosim scenarios check my-scenario.toml
+    Scenarios(commands::scenarios::ScenariosArgs),
 }
 
 fn main() -> ExitCode {
@@ -78,6 +82,7 @@ fn main() -> ExitCode {
         Command::Merge(args) => commands::merge::run(&args),
         Command::ContactSheet(args) => commands::contact_sheet::run(&args),
         Command::Run(args) => commands::run::run(&args),
+        Command::Scenarios(args) => commands::scenarios::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

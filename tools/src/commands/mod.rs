@@ -8,3 +8,4 @@ pub mod merge;
 pub mod render;
 pub mod run;
 pub mod scenario_arg;
+pub mod scenarios;
