@@ -797,19 +797,31 @@ fn box_blur(img: &Linear, r: usize) -> Linear {
                         src[i * w + o]
                     }
                 };
+                // A sliding window: add the pixel entering, drop the one leaving, so the cost
+                // does not grow with the radius. The running sum is f64 so that it does not
+                // drift over a line.
+                let mut sum = [0.0f64; 3];
+                for j in 0..r.min(inner) {
+                    for (s, x) in sum.iter_mut().zip(at(j)) {
+                        *s += f64::from(x);
+                    }
+                }
                 (0..inner)
                     .map(|i| {
-                        let lo = i.saturating_sub(r);
-                        let hi = (i + r).min(inner - 1);
-                        let mut sum = [0.0f32; 3];
-                        for j in lo..=hi {
-                            let c = at(j);
-                            for (s, x) in sum.iter_mut().zip(c) {
-                                *s += x;
+                        if i + r < inner {
+                            for (s, x) in sum.iter_mut().zip(at(i + r)) {
+                                *s += f64::from(x);
                             }
                         }
-                        let k = (hi - lo + 1) as f32;
-                        sum.map(|x| x / k)
+                        if i > r {
+                            for (s, x) in sum.iter_mut().zip(at(i - r - 1)) {
+                                *s -= f64::from(x);
+                            }
+                        }
+                        let lo = i.saturating_sub(r);
+                        let hi = (i + r).min(inner - 1);
+                        let k = (hi - lo + 1) as f64;
+                        sum.map(|x| (x / k) as f32)
                     })
                     .collect()
             })
