@@ -167,6 +167,9 @@ struct Job {
     backend: Backend,
 }
 
+/// A frame ready to write: its files (path inside the dataset, bytes), its record, its times.
+type EncodedFrame = (Vec<(String, Vec<u8>)>, FrameRecord, StageTimes);
+
 /// Per-frame outputs of the scenario, and their encodings.
 struct FrameWriter<'a> {
     scenario: &'a Scenario,
@@ -189,7 +192,7 @@ impl FrameWriter<'_> {
         world: &PatientWorld,
         renderer: &Renderer,
         index: usize,
-    ) -> Result<(Vec<(String, Vec<u8>)>, FrameRecord, StageTimes), GenerateError> {
+    ) -> Result<EncodedFrame, GenerateError> {
         let render = &self.scenario.render;
         let sim = simulate_frame(
             world,
@@ -528,7 +531,7 @@ pub fn generate(
         let writer = FrameWriter {
             scenario,
             prefix: prefix.clone(),
-            thresholds: thresholds.clone(),
+            thresholds,
         };
         let total_now = total_frames;
         let patient_times: Vec<StageTimes> = todo

@@ -181,7 +181,7 @@ pub enum Renderer {
     Cpu(CpuRenderer),
     /// The wgpu renderer; one frame batch at a time.
     #[cfg(feature = "gpu")]
-    Gpu(Mutex<bronchosim::gpu::GpuRenderer>),
+    Gpu(Box<Mutex<bronchosim::gpu::GpuRenderer>>),
 }
 
 impl Renderer {
@@ -200,7 +200,9 @@ impl Renderer {
                     GpuRenderer::new(&ctx, &scene, &world.camera)
                 });
                 match gpu {
-                    Ok(r) => return Ok((Renderer::Gpu(Mutex::new(r)), Backend::Gpu, None)),
+                    Ok(r) => {
+                        return Ok((Renderer::Gpu(Box::new(Mutex::new(r))), Backend::Gpu, None));
+                    }
                     Err(e) => {
                         let cpu = CpuRenderer::new(&world.camera)?;
                         return Ok((Renderer::Cpu(cpu), Backend::Cpu, Some(e.to_string())));
