@@ -7,18 +7,20 @@ use image::{Rgb, RgbImage};
 use super::{DatasetError, frame_file};
 use crate::artifacts::ArtifactKind;
 
-/// One colour per artifact class, in mask-bit order (distinct at a glance).
+/// One colour per artifact class, in mask-bit order (distinct at a glance). Sensor noise and
+/// compression touch every pixel of most frames, so they are not drawn (black); motion blur is
+/// a dim grey so that the classes that hide the wall stand out.
 const MASK_COLOURS: [[u8; 3]; 10] = [
     [80, 170, 255],  // bubbles
     [120, 230, 120], // mucus
-    [255, 255, 255], // motion blur
+    [60, 60, 60],    // motion blur
     [255, 235, 80],  // specular
     [255, 140, 40],  // overexposure
     [90, 90, 200],   // underexposure
     [200, 120, 255], // defocus
     [255, 40, 40],   // red-out
-    [90, 90, 90],    // noise
-    [60, 120, 120],  // compression
+    [0, 0, 0],       // noise
+    [0, 0, 0],       // compression
 ];
 
 /// A perceptually ordered dark-to-bright ramp (inferno-like), for depth: near is bright.
