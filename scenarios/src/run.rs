@@ -287,7 +287,9 @@ pub fn run(
                 )
             })
             .collect::<Result<_, _>>()?;
-        for sim in batch {
+        for mut sim in batch {
+            // The frame moves into the clip: the cue source sees it there, nothing else needs it.
+            clip.push_back(std::mem::take(&mut sim.rgb));
             let truth = CueTruth {
                 depth_mm: &sim.clean.depth_mm,
                 labels: &sim.labels,
@@ -295,7 +297,6 @@ pub fn run(
                 blur_px: sim.blur_px,
                 degraded: sim.degraded,
             };
-            clip.push_back(sim.rgb.clone());
             while clip.len() > source.clip_len().max(1) {
                 clip.pop_front();
             }
