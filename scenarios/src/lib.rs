@@ -39,6 +39,7 @@ pub mod expect;
 pub mod generate;
 pub mod library;
 pub mod output;
+pub mod plots;
 pub mod render;
 pub mod run;
 mod schema;
