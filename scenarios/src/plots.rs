@@ -66,8 +66,9 @@ pub const METHOD_RGB: [(u8, u8, u8); 9] = [
 pub const TRUTH_RGB: (u8, u8, u8) = (31, 119, 180);
 /// Colour of the estimated trajectory.
 pub const ESTIMATE_RGB: (u8, u8, u8) = (214, 39, 40);
-/// Colour of the airway centerlines.
-pub const CENTERLINE_RGB: (u8, u8, u8) = (170, 170, 170);
+/// Colour of the airway centerlines: grey with a touch of blue, so that it never equals an
+/// anti-aliased grey of text (tests count its pixels).
+pub const CENTERLINE_RGB: (u8, u8, u8) = (150, 150, 162);
 /// Bar colours: SR-5, SR-10.
 pub const BAR_RGB: [(u8, u8, u8); 2] = [(31, 119, 180), (158, 202, 225)];
 
@@ -891,6 +892,13 @@ fn draw_trajectories(root: &Root<'_>, p: &TrajectoryPlot) -> DrawResult {
                 }
                 first = false;
             }
+            if first && k == 0 {
+                // Nothing of it in view (no estimate at all): still list it.
+                chart
+                    .draw_series(std::iter::empty::<Circle<(f64, f64), i32>>())?
+                    .label(format!("{label} (none in view)"))
+                    .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], style));
+            }
         }
         // Start of the true path.
         if let Some(start) = p.truth_mm.iter().find(|q| finite3(q)) {
@@ -910,9 +918,11 @@ fn draw_trajectories(root: &Root<'_>, p: &TrajectoryPlot) -> DrawResult {
             )))?;
         }
         if k == 0 {
+            // Upper right of the coronal panel: beside the trachea, above the left lung,
+            // usually empty.
             chart
                 .configure_series_labels()
-                .position(SeriesLabelPosition::UpperLeft)
+                .position(SeriesLabelPosition::UpperRight)
                 .background_style(WHITE.mix(0.85))
                 .border_style(MESH_BOLD)
                 .label_font(font(14.0))
@@ -1389,6 +1399,60 @@ mod tests {
                 vec![(4.0, 4.0), (5.0, 5.0)],
             ]
         );
+    }
+
+    /// The figure the bench draws: a grown adult airway, the true path down the trachea, the
+    /// right main bronchus and the intermedius, and an estimate that drifts a few mm.
+    #[test]
+    fn trajectory_over_a_grown_airway() {
+        use bronchosim::anatomy::{TreeParams, grow};
+        let tree = grow(&TreeParams::adult(), 7).expect("the adult preset grows");
+        let centerlines: Vec<Vec<[f64; 3]>> = tree
+            .branches
+            .iter()
+            .map(|b| {
+                b.points_mm
+                    .iter()
+                    .map(|p| [f64::from(p.x), f64::from(p.y), f64::from(p.z)])
+                    .collect()
+            })
+            .collect();
+        let truth: Vec<[f64; 3]> = ["Trachea", "RMB", "RIB"]
+            .iter()
+            .flat_map(|n| {
+                tree.branch_by_name(n)
+                    .expect("central branch")
+                    .points_mm
+                    .iter()
+                    .map(|p| [f64::from(p.x), f64::from(p.y), f64::from(p.z)])
+            })
+            .collect();
+        let estimate = truth
+            .iter()
+            .enumerate()
+            .map(|(i, q)| {
+                let d = 0.15 * i as f64;
+                [q[0] + d.sin() * 3.0, q[1] + 1.0, q[2] + d.cos() * 2.0]
+            })
+            .collect();
+        let plot = TrajectoryPlot {
+            title: format!(
+                "trajectory over the grown adult airway (seed {})",
+                tree.seed
+            ),
+            centerlines_mm: centerlines,
+            truth_mm: truth,
+            estimate_mm: estimate,
+            estimate_label: "estimate (synthetic drift)".into(),
+        };
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("grown.png");
+        trajectories(&path, &plot).expect("plot");
+        keep(&path, "trajectories_grown_airway.png");
+        let img = load(&path);
+        assert_eq!(img.dimensions(), TRAJECTORY_SIZE_PX);
+        assert!(count(&img, CENTERLINE_RGB) > 5000, "the tree's centerlines");
+        assert!(count(&img, TRUTH_RGB) > 300 && count(&img, ESTIMATE_RGB) > 300);
     }
 
     fn bars() -> SuccessBars {
