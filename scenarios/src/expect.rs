@@ -60,10 +60,10 @@ pub struct Observed {
 }
 
 /// One bound that a run missed: which, what it was, what the run gave.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Miss {
     /// The `[expect]` key.
-    pub field: &'static str,
+    pub field: String,
     /// The bound, as text.
     pub bound: String,
     /// The run's figure, as text.
@@ -116,12 +116,12 @@ impl ExpectSpec {
     /// Every bound the observed figures miss, in the order of the fields.
     pub fn check(&self, o: &Observed) -> Vec<Miss> {
         let mut misses = Vec::new();
-        let mut at_least = |field, bound: Option<f64>, value: Option<f64>| {
+        let mut at_least = |field: &str, bound: Option<f64>, value: Option<f64>| {
             if let Some(b) = bound {
                 match value {
                     Some(v) if v >= b => {}
                     _ => misses.push(Miss {
-                        field,
+                        field: field.to_owned(),
                         bound: format!(">= {b}"),
                         observed: value.map_or_else(|| "none".to_owned(), |v| format!("{v:.4}")),
                     }),
@@ -139,12 +139,12 @@ impl ExpectSpec {
             recovered as f64 / events as f64
         };
         at_least("recovered_min", self.recovered_min, Some(share));
-        let mut at_most = |field, bound: Option<f64>, value: f64| {
+        let mut at_most = |field: &str, bound: Option<f64>, value: f64| {
             if let Some(b) = bound
                 && value > b
             {
                 misses.push(Miss {
-                    field,
+                    field: field.to_owned(),
                     bound: format!("<= {b}"),
                     observed: format!("{value:.4}"),
                 });
@@ -161,7 +161,7 @@ impl ExpectSpec {
             && o.reinit_count < lo
         {
             misses.push(Miss {
-                field: "reinit_min",
+                field: "reinit_min".to_owned(),
                 bound: format!(">= {lo}"),
                 observed: o.reinit_count.to_string(),
             });
@@ -176,7 +176,7 @@ impl ExpectSpec {
                 && w > max
             {
                 misses.push(Miss {
-                    field: "recovery_frames_max",
+                    field: "recovery_frames_max".to_owned(),
                     bound: format!("<= {max}"),
                     observed: if w == usize::MAX {
                         "an event never recovered".to_owned()

@@ -33,10 +33,12 @@
 //! ```
 
 pub mod airway;
+pub mod bench;
 pub mod camera;
 mod error;
 pub mod expect;
 pub mod generate;
+pub mod junit;
 pub mod library;
 pub mod output;
 pub mod plots;

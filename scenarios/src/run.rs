@@ -21,14 +21,14 @@ use bronchosim::pose::{StampedPose, to_tum};
 use bronchosim_tracker::cues::{
     CueInput, CueQuality, CueQualitySummary, CueSource, CueTruth, PerturbedCues, RgbFrame,
 };
-use bronchosim_tracker::metrics::{FrameFlags, RunMetrics, frame_errors};
-use bronchosim_tracker::{Tracker, TrackerMap};
+use bronchosim_tracker::metrics::{FrameError, FrameFlags, RunMetrics, frame_errors};
+use bronchosim_tracker::{Tracker, TrackerMap, TrackerParams};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::expect::{Miss, Observed};
+use crate::expect::{ExpectSpec, Miss, Observed};
 use crate::render::Backend;
-use crate::simulate::{PatientWorld, Renderer, SimFrame, SimulateError, simulate_frame};
+use crate::simulate::{PatientWorld, Renderer, SimFrame, SimulateError, simulate_frame_with};
 use crate::{Problem, Scenario};
 
 /// Switches that turn the scenario's tracker into an ablation, as the command line gives them.
@@ -201,6 +201,8 @@ pub struct RunReport {
 /// The method of a run.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct MethodFigures {
+    /// The method's name (`run` for a single run with the scenario's tracker settings).
+    pub name: String,
     /// Depth term on.
     pub depth: bool,
     /// Landmark term on.
@@ -220,39 +222,99 @@ pub struct RunSummary {
     pub out_dir: PathBuf,
     /// The renderer used.
     pub backend: Backend,
+    /// The flight and its tracking, for plots.
+    pub case: FlownCase,
 }
 
 /// Frames simulated at once before they are tracked in order: enough to keep every core busy,
 /// few enough to keep memory small.
 const BATCH: usize = 16;
 
-/// Flies `scenario` closed loop and writes its outputs into `out_dir`.
-pub fn run(
-    scenario: &Scenario,
-    out_dir: &Path,
-    options: &RunOptions,
-    progress: &(dyn Fn(RunProgress) + Sync),
-) -> Result<RunSummary, RunError> {
-    scenario.validate()?;
-    let mut params = scenario.tracker.clone();
-    params.use_depth &= !options.no_depth;
-    params.use_landmarks &= !options.no_landmarks;
-    params.use_centerline &= !options.no_centerline;
-    params.reinit &= !options.no_reinit;
-    check_output(out_dir, options.force)?;
+/// One way of tracking a flight: a name for tables and folders, and the tracker's settings.
+#[derive(Clone, Debug)]
+pub struct MethodSpec {
+    /// Short name (`pansv2`, `no-depth`, or `run` for a single run).
+    pub name: String,
+    /// The tracker's settings for this method.
+    pub params: TrackerParams,
+}
 
+/// What happened in one frame of a flight, the same for every method.
+#[derive(Clone, Debug)]
+pub struct TruthFrame {
+    /// The true pose and its time.
+    pub pose: StampedPose,
+    /// Whether the frame counts as degraded.
+    pub degraded: bool,
+    /// The true branch's name.
+    pub branch: Option<String>,
+}
+
+/// One frame as one method tracked it.
+#[derive(Clone, Debug)]
+pub struct TrackedFrame {
+    /// The estimate and its time.
+    pub pose: StampedPose,
+    /// The branch the estimate lies in.
+    pub branch: Option<String>,
+    /// The final cost.
+    pub cost: f64,
+    /// Whether a re-initialisation gave this pose.
+    pub reinit: bool,
+    /// Whether the tracker marked the frame failed.
+    pub failed: bool,
+    /// Tracking time, ms (cue generation excluded).
+    pub ms: f64,
+    /// Cost evaluations.
+    pub evaluations: usize,
+}
+
+/// A flight tracked by one or more methods from the same frames and the same cues.
+#[derive(Clone, Debug)]
+pub struct FlownCase {
+    /// The scenario's name.
+    pub scenario: String,
+    /// The truth, one entry per frame.
+    pub truth: Vec<TruthFrame>,
+    /// Per method (in the order asked for), one entry per frame.
+    pub tracks: Vec<(MethodSpec, Vec<TrackedFrame>)>,
+    /// Cue calibration over the flight.
+    pub cue_quality: CueQualitySummary,
+    /// The airway's centerlines (world mm), for plots.
+    pub centerlines_mm: Vec<Vec<[f64; 3]>>,
+}
+
+/// Flies `scenario` once and tracks it with every method in `methods`: the frames are
+/// simulated and the cues made once, then each tracker gets the same cues, so methods differ by
+/// their settings alone. Frames are simulated in parallel batches; the methods track each batch
+/// in parallel, each in frame order, so results do not depend on the thread count.
+pub fn fly(
+    scenario: &Scenario,
+    methods: &[MethodSpec],
+    scenario_dir: &Path,
+    progress: &(dyn Fn(RunProgress) + Sync),
+) -> Result<FlownCase, RunError> {
+    scenario.validate()?;
+    for m in methods {
+        m.params
+            .validate()
+            .map_err(|e| RunError::Tracker(format!("method {}: {e}", m.name)))?;
+    }
     progress(RunProgress::Preparing);
-    let world = PatientWorld::build(scenario, 0, &options.scenario_dir)?;
+    let world = PatientWorld::build(scenario, 0, scenario_dir)?;
     // Tracking renders on the CPU fast path; the frames themselves on the CPU renderer, so
     // that a run's numbers never depend on the machine having a GPU.
-    let (renderer, backend, _) = Renderer::new(Backend::Cpu, &world)?;
+    let (renderer, _, _) = Renderer::new(Backend::Cpu, &world)?;
     let map = TrackerMap::new(&world.airway).map_err(|e| RunError::Tracker(e.to_string()))?;
     let frames = world.flight.frame_count();
     let initial = world
         .flight
         .sample(world.flight.frame_time_s(0))
         .world_from_camera;
-    let mut tracker = Tracker::new(&map, &world.camera, &params, initial)
+    let mut trackers = methods
+        .iter()
+        .map(|m| Tracker::new(&map, &world.camera, &m.params, initial))
+        .collect::<Result<Vec<_>, _>>()
         .map_err(|e| RunError::Tracker(e.to_string()))?;
     let mut source = PerturbedCues::new(
         &scenario.cues,
@@ -264,33 +326,34 @@ pub fn run(
     .with_tree(world.airway.tree());
     let thresholds = DegradedThresholds::default();
     let (w, h) = (world.camera.width, world.camera.height);
+    let needs_rgb = source.needs_rgb();
 
     let mut quality = CueQuality::new();
     let mut clip: VecDeque<Vec<u8>> = VecDeque::new();
-    let mut gt = Vec::with_capacity(frames);
-    let mut est = Vec::with_capacity(frames);
-    let mut rows = Vec::with_capacity(frames);
-    let mut ms = Vec::with_capacity(frames);
-    let mut evals = Vec::with_capacity(frames);
+    let mut truth = Vec::with_capacity(frames);
+    let mut tracks: Vec<Vec<TrackedFrame>> = vec![Vec::with_capacity(frames); methods.len()];
     for start in (0..frames).step_by(BATCH) {
         let end = (start + BATCH).min(frames);
         let batch: Vec<SimFrame> = (start..end)
             .into_par_iter()
             .map(|i| {
-                simulate_frame(
+                simulate_frame_with(
                     &world,
                     &renderer,
                     i,
                     scenario.render.shutter_s,
                     scenario.render.subframes,
                     &thresholds,
+                    needs_rgb,
                 )
             })
             .collect::<Result<_, _>>()?;
+        // Cues in frame order: the source keeps state (drifts, persisting swaps).
+        let mut batch_cues = Vec::with_capacity(batch.len());
         for mut sim in batch {
             // The frame moves into the clip: the cue source sees it there, nothing else needs it.
             clip.push_back(std::mem::take(&mut sim.rgb));
-            let truth = CueTruth {
+            let frame_truth = CueTruth {
                 depth_mm: &sim.clean.depth_mm,
                 labels: &sim.labels,
                 artifact_mask: &sim.mask,
@@ -312,45 +375,83 @@ pub fn run(
                 index: sim.index,
                 t_s: sim.sample.t_s,
                 clip: &views,
-                truth: Some(truth),
+                truth: Some(frame_truth),
             };
             let cues = source.cues(&input).ok();
             if let Some(c) = &cues {
-                quality.add_frame(c, &truth, w, h);
+                quality.add_frame(c, &frame_truth, w, h);
             }
-            let started = Instant::now();
-            let estimate = tracker.track(cues.as_ref());
-            ms.push(started.elapsed().as_secs_f64() * 1e3);
-            evals.push(estimate.evaluations as f64);
-            let t_s = sim.sample.t_s;
-            gt.push(StampedPose {
-                t_s,
-                pose: sim.sample.world_from_camera,
-            });
-            est.push(StampedPose {
-                t_s,
-                pose: estimate.world_from_camera,
-            });
-            let branch_true = world.branch_name(sim.sample.branch);
-            let branch_est = world
-                .airway
-                .branch_at(estimate.world_from_camera.translation_mm)
-                .and_then(|b| world.branch_name(b));
-            rows.push(Row {
+            truth.push(TruthFrame {
+                pose: StampedPose {
+                    t_s: sim.sample.t_s,
+                    pose: sim.sample.world_from_camera,
+                },
                 degraded: sim.degraded,
-                branch_true,
-                branch_est,
-                cost: estimate.cost,
-                reinit: estimate.reinit,
-                failed: estimate.failed,
+                branch: world.branch_name(sim.sample.branch),
             });
-            progress(RunProgress::Frames {
-                done: gt.len(),
-                total: frames,
-            });
+            batch_cues.push((sim.sample.t_s, cues));
         }
+        trackers
+            .par_iter_mut()
+            .zip(tracks.par_iter_mut())
+            .for_each(|(tracker, track)| {
+                for (t_s, cues) in &batch_cues {
+                    let started = Instant::now();
+                    let estimate = tracker.track(cues.as_ref());
+                    let ms = started.elapsed().as_secs_f64() * 1e3;
+                    track.push(TrackedFrame {
+                        pose: StampedPose {
+                            t_s: *t_s,
+                            pose: estimate.world_from_camera,
+                        },
+                        branch: world
+                            .airway
+                            .branch_at(estimate.world_from_camera.translation_mm)
+                            .and_then(|b| world.branch_name(b)),
+                        cost: estimate.cost,
+                        reinit: estimate.reinit,
+                        failed: estimate.failed,
+                        ms,
+                        evaluations: estimate.evaluations,
+                    });
+                }
+            });
+        progress(RunProgress::Frames {
+            done: truth.len(),
+            total: frames,
+        });
     }
+    let centerlines_mm = world
+        .airway
+        .tree()
+        .branches
+        .iter()
+        .map(|b| {
+            b.points_mm
+                .iter()
+                .map(|p| [f64::from(p.x), f64::from(p.y), f64::from(p.z)])
+                .collect()
+        })
+        .collect();
+    Ok(FlownCase {
+        scenario: scenario.scenario.name.clone(),
+        truth,
+        tracks: methods.iter().cloned().zip(tracks).collect(),
+        cue_quality: quality.summary(),
+        centerlines_mm,
+    })
+}
 
+/// The per-frame errors and `metrics.json` of one method of a flown case.
+pub fn report(
+    case: &FlownCase,
+    method: usize,
+    expect: &ExpectSpec,
+) -> Result<(Vec<FrameError>, RunReport), RunError> {
+    let (spec, track) = &case.tracks[method];
+    let frames = case.truth.len();
+    let gt: Vec<StampedPose> = case.truth.iter().map(|t| t.pose).collect();
+    let est: Vec<StampedPose> = track.iter().map(|t| t.pose).collect();
     let errors = frame_errors(&gt, &est);
     if errors.len() != frames {
         return Err(RunError::Metrics(format!(
@@ -358,10 +459,12 @@ pub fn run(
             errors.len()
         )));
     }
-    let flags: Vec<FrameFlags> = rows
+    let flags: Vec<FrameFlags> = case
+        .truth
         .iter()
-        .map(|r| FrameFlags {
-            degraded: r.degraded,
+        .zip(track)
+        .map(|(t, r)| FrameFlags {
+            degraded: t.degraded,
             reinit: r.reinit,
         })
         .collect();
@@ -388,13 +491,16 @@ pub fn run(
         reinit_count: metrics.reinit_count,
         recovery_frames: metrics.recovery_frames.clone(),
     };
+    let ms: Vec<f64> = track.iter().map(|t| t.ms).collect();
+    let evals: Vec<f64> = track.iter().map(|t| t.evaluations as f64).collect();
     let report = RunReport {
-        scenario: scenario.scenario.name.clone(),
+        scenario: case.scenario.clone(),
         method: MethodFigures {
-            depth: params.use_depth,
-            landmarks: params.use_landmarks,
-            centerline: params.use_centerline,
-            reinit: params.reinit,
+            name: spec.name.clone(),
+            depth: spec.params.use_depth,
+            landmarks: spec.params.use_landmarks,
+            centerline: spec.params.use_centerline,
+            reinit: spec.params.reinit,
         },
         frames,
         ate_mean_mm: all.ate_mean_mm,
@@ -404,31 +510,41 @@ pub fn run(
         sr10: all.sr10,
         angle_mean_deg: all.angle_mean_deg,
         filtered: metrics.filtered.as_ref().map(figures),
-        degraded_frames: rows.iter().filter(|r| r.degraded).count(),
-        failed_frames: rows.iter().filter(|r| r.failed).count(),
+        degraded_frames: case.truth.iter().filter(|t| t.degraded).count(),
+        failed_frames: track.iter().filter(|r| r.failed).count(),
         reinit_count: metrics.reinit_count,
         reinit_frames: metrics.reinit_frames.clone(),
         recovery_frames: metrics.recovery_frames.clone(),
         ms_per_frame: Timing::of(&ms),
         evaluations_per_frame: Timing::of(&evals),
-        cue_quality: quality.summary(),
-        expect_missed: scenario.expect.check(&observed),
+        cue_quality: case.cue_quality.clone(),
+        expect_missed: expect.check(&observed),
     };
+    Ok((errors, report))
+}
 
-    // errors.csv
+/// Writes one method's `gt.tum`, `est.tum`, `errors.csv` and `metrics.json` into `out_dir`.
+pub fn write_method_outputs(
+    out_dir: &Path,
+    case: &FlownCase,
+    method: usize,
+    errors: &[FrameError],
+    report: &RunReport,
+) -> Result<(), RunError> {
+    let track = &case.tracks[method].1;
     let mut csv = String::from(
         "index,t,error_mm,angle_deg,degraded,branch_true,branch_est,cost,reinit,failed\n",
     );
-    for (i, (e, r)) in errors.iter().zip(&rows).enumerate() {
+    for (i, ((e, t), r)) in errors.iter().zip(&case.truth).zip(track).enumerate() {
         let _ = writeln!(
             csv,
             "{i},{:.6},{:.4},{:.4},{},{},{},{:.6},{},{}",
             e.t_s,
             e.error_mm,
             e.angle_deg,
-            u8::from(r.degraded),
-            r.branch_true.as_deref().unwrap_or(""),
-            r.branch_est.as_deref().unwrap_or(""),
+            u8::from(t.degraded),
+            t.branch.as_deref().unwrap_or(""),
+            r.branch.as_deref().unwrap_or(""),
             r.cost,
             u8::from(r.reinit),
             u8::from(r.failed),
@@ -439,29 +555,84 @@ pub fn run(
         source,
         path: out_dir.to_path_buf(),
     })?;
+    let gt: Vec<StampedPose> = case.truth.iter().map(|t| t.pose).collect();
+    let est: Vec<StampedPose> = track.iter().map(|t| t.pose).collect();
     write_atomic(&out_dir.join("gt.tum"), to_tum(&gt).as_bytes())?;
     write_atomic(&out_dir.join("est.tum"), to_tum(&est).as_bytes())?;
     write_atomic(&out_dir.join("errors.csv"), csv.as_bytes())?;
-    let json = serde_json::to_string_pretty(&report).unwrap_or_default() + "\n";
+    let json = serde_json::to_string_pretty(report).unwrap_or_default() + "\n";
     write_atomic(&out_dir.join("metrics.json"), json.as_bytes())?;
+    Ok(())
+}
+
+/// The tracker settings of a run: the scenario's, with the ablation switches of `options`.
+pub fn run_params(scenario: &Scenario, options: &RunOptions) -> TrackerParams {
+    let mut params = scenario.tracker.clone();
+    params.use_depth &= !options.no_depth;
+    params.use_landmarks &= !options.no_landmarks;
+    params.use_centerline &= !options.no_centerline;
+    params.reinit &= !options.no_reinit;
+    params
+}
+
+/// Flies `scenario` closed loop and writes its outputs into `out_dir`.
+pub fn run(
+    scenario: &Scenario,
+    out_dir: &Path,
+    options: &RunOptions,
+    progress: &(dyn Fn(RunProgress) + Sync),
+) -> Result<RunSummary, RunError> {
+    scenario.validate()?;
+    check_output(out_dir, options.force)?;
+    let method = MethodSpec {
+        name: "run".to_owned(),
+        params: run_params(scenario, options),
+    };
+    let case = fly(scenario, &[method], &options.scenario_dir, progress)?;
+    let (errors, report) = report(&case, 0, &scenario.expect)?;
+    write_method_outputs(out_dir, &case, 0, &errors, &report)?;
     if let Ok(toml) = scenario.to_toml() {
         write_atomic(&out_dir.join("scenario.toml"), toml.as_bytes())?;
     }
+    crate::bench::write_case_plots(out_dir, &case, std::slice::from_ref(&report), &case.scenario)
+        .map_err(|e| RunError::Metrics(format!("plots: {e}")))?;
+    write_atomic(&out_dir.join("junit.xml"), run_junit(&report).as_bytes())?;
     Ok(RunSummary {
         report,
         out_dir: out_dir.to_path_buf(),
-        backend,
+        backend: Backend::Cpu,
+        case,
     })
 }
 
-/// One frame's row of `errors.csv` besides the errors.
-struct Row {
-    degraded: bool,
-    branch_true: Option<String>,
-    branch_est: Option<String>,
-    cost: f64,
-    reinit: bool,
-    failed: bool,
+/// `junit.xml` of a run: one test case, failed once per missed `[expect]` bound.
+fn run_junit(report: &RunReport) -> String {
+    let mut case = crate::junit::JunitCase::new(
+        report.scenario.clone(),
+        "bronchosim.run",
+        report.ms_per_frame.median * report.frames as f64 / 1e3,
+    );
+    case.failures = report
+        .expect_missed
+        .iter()
+        .map(|m| crate::junit::JunitFailure {
+            message: crate::bench::miss_line(&report.scenario, m),
+            detail: format!(
+                "SR-5 {:.4}, SR-10 {:.4}, ATE {:.3} mm over {} frames",
+                report.sr5, report.sr10, report.ate_mean_mm, report.frames
+            ),
+        })
+        .collect();
+    case.properties = vec![
+        ("sr5".to_owned(), format!("{:.6}", report.sr5)),
+        ("sr10".to_owned(), format!("{:.6}", report.sr10)),
+        ("ate_mean_mm".to_owned(), format!("{:.6}", report.ate_mean_mm)),
+    ];
+    crate::junit::JunitReport {
+        name: format!("bronchosim run {}", report.scenario),
+        cases: vec![case],
+    }
+    .to_xml()
 }
 
 fn check_output(dir: &Path, force: bool) -> Result<(), RunError> {

@@ -325,6 +325,22 @@ pub fn simulate_frame(
     subframes: u32,
     thresholds: &DegradedThresholds,
 ) -> Result<SimFrame, SimulateError> {
+    simulate_frame_with(world, renderer, index, shutter_s, subframes, thresholds, true)
+}
+
+/// [`simulate_frame`], optionally without rendering the exposure's sub-frames. Without them
+/// the frame's RGB has no motion blur, but its blur length, masks, degraded flag, depth and
+/// labels are the same: what a closed-loop run needs when its cue source never looks at the
+/// pixels (ground-truth-perturbed cues), for a fraction of the rendering time.
+pub fn simulate_frame_with(
+    world: &PatientWorld,
+    renderer: &Renderer,
+    index: usize,
+    shutter_s: f64,
+    subframes: u32,
+    thresholds: &DegradedThresholds,
+    accumulate_rgb: bool,
+) -> Result<SimFrame, SimulateError> {
     let t = world.flight.frame_time_s(index);
     let sample = world.flight.sample(t);
     let pose = sample.world_from_camera;
@@ -339,6 +355,14 @@ pub fn simulate_frame(
     let subposes = world.subframe_poses(index, shutter_s, subframes);
     let (blurred, blur_px) = if subposes.is_empty() {
         (None, 0.0)
+    } else if !accumulate_rgb {
+        let blur = artifacts::blur_length_px(
+            &world.camera,
+            &clean.depth_mm,
+            &subposes[0],
+            &subposes[subposes.len() - 1],
+        );
+        (None, blur)
     } else {
         let subs = renderer.render(world, &subposes, RGB_ONLY)?;
         let flat: Vec<Vec<u8>> = subs

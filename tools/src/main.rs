@@ -59,6 +59,13 @@ enum Command {
     ///
     /// Example: bronchosim run --out out/run
     Run(commands::run::RunArgs),
+    /// Run a suite of closed-loop cases (scenario × method: depth-reg, no-reinit, pansv2 and
+    /// the ablations) in parallel, deterministically, and write the paper-style tables
+    /// (table.md, table.json), plots, report.html and junit.xml; exits 1 when a bound is
+    /// missed, naming the case and the metric.
+    ///
+    /// Example: bronchosim bench --suite ci --out out/ci
+    Bench(commands::bench::BenchArgs),
     /// List the bundled scenario library, or check a scenario file.
     ///
     /// Example: bronchosim scenarios check my-scenario.toml
@@ -82,6 +89,7 @@ fn main() -> ExitCode {
         Command::Merge(args) => commands::merge::run(&args),
         Command::ContactSheet(args) => commands::contact_sheet::run(&args),
         Command::Run(args) => commands::run::run(&args),
+        Command::Bench(args) => commands::bench::run(&args),
         Command::Scenarios(args) => commands::scenarios::run(&args),
     };
     match result {

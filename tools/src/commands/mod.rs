@@ -1,5 +1,6 @@
 //! One module per subcommand.
 
+pub mod bench;
 pub mod contact_sheet;
 pub mod eval;
 pub mod generate;

@@ -169,6 +169,12 @@ pub trait CueSource {
     fn clip_len(&self) -> usize {
         1
     }
+    /// Whether the source looks at the frames' pixels. A simulated source that perturbs the
+    /// ground truth alone says `false`, and the simulator may then skip what only the pixels
+    /// show (sub-frame motion blur). Default `true`.
+    fn needs_rgb(&self) -> bool {
+        true
+    }
     /// The cues for one frame.
     fn cues(&mut self, input: &CueInput<'_>) -> Result<Cues, CueError>;
 }

@@ -802,6 +802,11 @@ impl CueSource for PerturbedCues {
         SOURCE_NAME
     }
 
+    fn needs_rgb(&self) -> bool {
+        // Every cue is derived from the ground truth (depth, labels, masks, blur length).
+        false
+    }
+
     fn cues(&mut self, input: &CueInput<'_>) -> Result<Cues, CueError> {
         let truth = input.truth.ok_or_else(|| CueError::NeedsTruth {
             source_name: SOURCE_NAME.to_owned(),
