@@ -37,6 +37,7 @@ pub mod camera;
 mod error;
 pub mod expect;
 pub mod generate;
+pub mod junit;
 pub mod library;
 pub mod output;
 pub mod render;
