@@ -43,7 +43,8 @@ impl OutputPath {
         }
         for component in Path::new(s).components() {
             match component {
-                Component::Normal(_) | Component::CurDir => {}
+                Component::Normal(name) => check_folder_name(&name.to_string_lossy())?,
+                Component::CurDir => {}
                 Component::ParentDir => return Err("it contains `..`".to_owned()),
                 Component::RootDir | Component::Prefix(_) => {
                     return Err("it is absolute".to_owned());
@@ -72,6 +73,40 @@ impl OutputPath {
             reason,
         })
     }
+}
+
+/// Device names Windows reserves in every folder (`NUL`, `COM1.txt`): a path through one
+/// writes to the device, not to a file in the output folder.
+const WINDOWS_DEVICES: [&str; 4] = ["CON", "PRN", "AUX", "NUL"];
+
+/// Why one `/`-separated part of an output path is unsafe on some system, if it is. Windows
+/// drops trailing dots and spaces from every part (so `.. ` and `...` would become `..` or
+/// `.`, and `a.` the same folder as `a`) and maps device names to devices.
+pub(crate) fn check_folder_name(name: &str) -> Result<(), String> {
+    if name.ends_with(['.', ' ']) {
+        return Err(format!(
+            "`{name}` ends with `.` or a space, which Windows drops (`.. ` would become `..`)"
+        ));
+    }
+    let stem = name.split('.').next().unwrap_or(name).trim_end_matches(' ');
+    let upper = stem.to_ascii_uppercase();
+    // COM0-COM9 and LPT0-LPT9, and the superscript digits Windows also reserves.
+    let numbered = ["COM", "LPT"].iter().any(|prefix| {
+        upper.strip_prefix(prefix).is_some_and(|n| {
+            let mut digits = n.chars();
+            digits
+                .next()
+                .is_some_and(|c| c.is_ascii_digit() || matches!(c, '\u{b9}' | '\u{b2}' | '\u{b3}'))
+                && digits.next().is_none()
+        })
+    });
+    if WINDOWS_DEVICES.contains(&upper.as_str()) || numbered {
+        return Err(format!(
+            "`{name}` is a device name on Windows (CON, PRN, AUX, NUL, COM0-9, LPT0-9), not a \
+             folder"
+        ));
+    }
+    Ok(())
 }
 
 /// A per-run file of a dataset besides the per-frame images (DESIGN.md, "File formats").
@@ -227,7 +262,19 @@ mod tests {
 
     #[test]
     fn paths_stay_inside() {
-        for ok in ["run1", "sets/run-1", "./a/b", "a/./b", "a b"] {
+        for ok in [
+            "run1",
+            "sets/run-1",
+            "./a/b",
+            "a/./b",
+            "a b",
+            ".hidden",
+            "a.b/c",
+            "console",
+            "com10",
+            "nul-run",
+            "ünïcødé",
+        ] {
             let p = OutputPath(ok.to_owned());
             p.check().expect(ok);
             let joined = p.join_onto(Path::new("/data/out")).expect(ok);
@@ -247,6 +294,20 @@ mod tests {
             "~/x",
             "a\u{0}b",
             "a\nb",
+            // Windows drops trailing dots and spaces: these would climb out or alias.
+            ".. /x",
+            "a/.. /.. /x",
+            "...",
+            "a/.../b",
+            "run.",
+            "run ",
+            // Windows device names, in any case and with any extension.
+            "NUL",
+            "a/con",
+            "Com1.txt",
+            "lpt9/x",
+            "aux .json",
+            "COM\u{b9}",
         ] {
             let p = OutputPath(bad.to_owned());
             assert!(p.check().is_err(), "{bad:?} accepted");

@@ -392,13 +392,15 @@ fn artifact_problem(i: usize, err: ArtifactSpecError) -> Problem {
     }
 }
 
-/// Whether a scenario name is short and safe in file names and reports.
+/// Whether a scenario name is short and safe in file names and reports, on every system (no
+/// trailing `.`, which Windows drops, and no Windows device name such as `NUL`).
 fn is_valid_name(name: &str) -> bool {
     let mut chars = name.chars();
     let first_ok = chars.next().is_some_and(|c| c.is_ascii_alphanumeric());
     first_ok
         && name.len() <= 64
         && chars.all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
+        && crate::output::check_folder_name(name).is_ok()
 }
 
 impl Scenario {
@@ -419,7 +421,8 @@ impl Scenario {
                 field: "scenario.name".to_owned(),
                 value: format!("{:?}", info.name),
                 allowed: "1 to 64 letters, digits, `-`, `_` or `.`, starting with a letter or \
-                          digit"
+                          digit, not ending with `.`, not a Windows device name (CON, NUL, \
+                          COM1, ...)"
                     .to_owned(),
             });
         }
@@ -636,6 +639,10 @@ duration_s = 4.0
         assert_at(&err, "render.subframes", 13, 13);
         let err = fails(&BASE.replace("name = \"t\"", "name = \"my run\""));
         assert_at(&err, "scenario.name", 4, 8);
+        for name in ["run.", "nul", "COM1.x", "../x", "a/b", ".x", ""] {
+            let err = fails(&BASE.replace("name = \"t\"", &format!("name = {name:?}")));
+            assert_at(&err, "scenario.name", 4, 8);
+        }
     }
 
     #[test]
@@ -770,6 +777,8 @@ duration_s = 4.0
             ("a/../../b", ".."),
             ("C:\\\\data", "\\"),
             ("~/data", "~"),
+            ("sets/.. /x", "Windows drops"),
+            ("sets/NUL", "device name"),
         ] {
             let err = fails(&format!("{BASE}\n[output]\nsubdir = \"{path}\"\n"));
             assert_at(&err, "output.subdir", 13, 10);

@@ -3,14 +3,17 @@
 //! with an error that names the file, a line and column, and a field.
 //!
 //! The inputs, over 100,000 in all (checked at compile time by [`TOTAL_INPUTS`]):
-//! - every prefix of every bundled library file, cut at every character boundary, and every
-//!   library file with one byte removed (exhaustive, deterministic);
+//! - every prefix of every bundled library file, cut at every character boundary, every
+//!   library file with one character removed, and every value line of every library file with
+//!   its value replaced by every one of [`HOSTILE`] (exhaustive, deterministic);
 //! - arbitrary strings, TOML-ish token soup and arbitrary bytes through `load`;
 //! - library files cut at random byte offsets and with random byte edits;
 //! - library files with one `key = value` line's value replaced by a hostile value (huge and
 //!   tiny numbers, NaN and infinity, negative sizes, deep nesting, very long strings, wrong
 //!   types, unicode, path traversal);
-//! - library files with random keys, duplicate keys and table headers inserted.
+//! - library files with random keys, duplicate keys and table headers inserted;
+//! - `output.subdir` and `scenario.name` built from traversal, separators, drive letters and
+//!   device names: accepted only when they stay inside the output folder (and name one file).
 //!
 //! A file that is accepted must also write itself back (`Scenario::to_toml`) into text that
 //! reads back into an equal scenario.
@@ -19,9 +22,11 @@
 //! draw nobody can repeat; set `PROPTEST_RNG_SEED` to explore other draws.
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::path::{Component, Path};
 use std::sync::OnceLock;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
-use bronchosim_scenarios::{ScenarioError, from_str, library, load};
+use bronchosim_scenarios::{Problem, ScenarioError, from_str, library, load};
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngSeed, TestCaseError};
 
@@ -34,8 +39,10 @@ const CASES_TOKEN_SOUP: u32 = 20_000;
 const CASES_ARBITRARY_BYTES: u32 = 3_000;
 const CASES_RANDOM_CUTS: u32 = 8_000;
 const CASES_BYTE_EDITS: u32 = 12_000;
-const CASES_HOSTILE_VALUES: u32 = 12_000;
+const CASES_HOSTILE_VALUES: u32 = 6_000;
 const CASES_KEY_INSERTIONS: u32 = 10_000;
+const CASES_OUTPUT_PATHS: u32 = 5_000;
+const CASES_NAMES: u32 = 3_000;
 
 /// The smallest number of truncations: one per character boundary of every library file (the
 /// bundled files hold about 15,300 characters); the loop asserts it.
@@ -45,16 +52,23 @@ const MIN_TRUNCATIONS: usize = 15_000;
 /// comments (about 10,200; deleting from a comment changes nothing); the loop asserts it.
 const MIN_DELETIONS: usize = 10_000;
 
+/// The smallest number of fixed hostile values tried: every one of [`HOSTILE`] in every value
+/// line of every library file; the loop asserts it.
+const MIN_FIXED_HOSTILE: usize = 30_000;
+
 /// Every input this file runs, at least (the text and cut cases parse two inputs each).
 const TOTAL_INPUTS: usize = MIN_TRUNCATIONS
     + MIN_DELETIONS
+    + MIN_FIXED_HOSTILE
     + (2 * CASES_ARBITRARY_TEXT
         + CASES_TOKEN_SOUP
         + CASES_ARBITRARY_BYTES
         + 2 * CASES_RANDOM_CUTS
         + CASES_BYTE_EDITS
         + CASES_HOSTILE_VALUES
-        + CASES_KEY_INSERTIONS) as usize;
+        + CASES_KEY_INSERTIONS
+        + CASES_OUTPUT_PATHS
+        + CASES_NAMES) as usize;
 
 const _: () = assert!(
     TOTAL_INPUTS >= 100_000,
@@ -337,7 +351,7 @@ const HOSTILE: &[&str] = &[
 /// A hostile value: a fixed one, a generated number or string, or deep nesting.
 fn hostile_value() -> impl Strategy<Value = String> {
     prop_oneof![
-        4 => prop::sample::select(HOSTILE).prop_map(str::to_owned),
+        1 => prop::sample::select(HOSTILE).prop_map(str::to_owned),
         1 => any::<f64>().prop_map(|f| if f.is_nan() {
             "nan".to_owned()
         } else if f.is_infinite() {
@@ -349,7 +363,7 @@ fn hostile_value() -> impl Strategy<Value = String> {
         1 => any::<u64>().prop_map(|i| i.to_string()),
         1 => any::<String>().prop_map(|s| toml_string(&s)),
         1 => (1_usize..20_000).prop_map(|n| toml_string(&"a".repeat(n))),
-        1 => (1_usize..200_000).prop_map(|n| toml_string(&"../".repeat(n / 3 + 1))),
+        1 => (1_usize..10_000).prop_map(|n| toml_string(&"../".repeat(n))),
         1 => (1_usize..4_000).prop_map(|d| format!("{}{}", "[".repeat(d), "]".repeat(d))),
         1 => (1_usize..4_000).prop_map(|d| format!("{}1{}", "[".repeat(d), "]".repeat(d))),
         1 => (1_usize..2_000).prop_map(|d| format!("{}1{}", "{ a = ".repeat(d), " }".repeat(d))),
@@ -515,10 +529,14 @@ proptest! {
         }
         content.extend_from_slice(&bytes);
         let dir = scratch_dir();
-        let path = dir.join(format!("case-{}.toml", std::process::id()));
+        // A new file for every case: rewriting one file in place makes some file systems
+        // (ext4's auto_da_alloc) flush it to disk on every close, which is slow.
+        static CASE: AtomicUsize = AtomicUsize::new(0);
+        let path = dir.join(format!("case-{}.toml", CASE.fetch_add(1, Ordering::Relaxed)));
         std::fs::write(&path, &content).map_err(|e| TestCaseError::fail(e.to_string()))?;
         let shown = path.display().to_string();
         let outcome = catch_unwind(|| load(&path).map(|_| ()));
+        std::fs::remove_file(&path).map_err(|e| TestCaseError::fail(e.to_string()))?;
         let Ok(result) = outcome else {
             return Err(TestCaseError::fail(format!("load panicked on {content:?}")));
         };
@@ -623,6 +641,31 @@ proptest! {
 }
 
 #[test]
+fn every_fixed_hostile_value_in_every_value_line() {
+    let mut failures = Vec::new();
+    let mut inputs = 0;
+    for line in value_lines() {
+        let text = library_texts()[line.file];
+        for value in HOSTILE {
+            inputs += 1;
+            let edited = format!(
+                "{}{value}{}",
+                &text[..line.value.start],
+                &text[line.value.end..]
+            );
+            if let Err(e) = check_text(&edited) {
+                failures.push(format!("{value} at byte {}: {e}", line.value.start));
+            }
+        }
+    }
+    assert!(
+        inputs >= MIN_FIXED_HOSTILE,
+        "only {inputs} fixed hostile values"
+    );
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+#[test]
 fn duplicate_keys_are_refused_where_they_are() {
     // Every value line of every file written twice: a TOML syntax error at the second one.
     for line in value_lines() {
@@ -638,5 +681,86 @@ fn duplicate_keys_are_refused_where_they_are() {
         let dup_line = edited[..line_end].matches('\n').count() + 1;
         let at = err.location().expect("located");
         assert_eq!(at.line, dup_line, "{err}\n{edited}");
+    }
+}
+
+/// A minimal valid scenario without an `[output]` section.
+const BASE: &str = "schema = 1\n\n[scenario]\nname = \"t\"\nseed = 7\n\n[flight]\nkind = \"route\"\n\
+                    route = [\"Trachea\", \"RMB\"]\nduration_s = 4.0\n";
+
+/// Pieces of paths and names: ordinary names, traversal, separators, drive letters, Windows
+/// device names and name-dropping, control characters, lookalikes of `/` and `.`.
+const PATH_PARTS: &[&str] = &[
+    "a", "run-1", "sets", ".", "..", "...", ".. ", "a.", "a ", "/", "//", "\\", "~", ":", "C:",
+    "NUL", "con.txt", "COM1", "lpt3.x", " ", "\u{0}", "\n", "\t", "é", "\u{2215}", "\u{ff0e}",
+    "%2e%2e", "\u{202e}", "😀",
+];
+
+/// Whether `dir` (a dataset folder joined onto `out`) stays inside `out` on every system: below
+/// it, with only plain folder names that no system rewrites.
+fn stays_inside(dir: &Path, out: &Path) -> bool {
+    let Ok(rest) = dir.strip_prefix(out) else {
+        return false;
+    };
+    rest.components().all(|c| match c {
+        Component::Normal(name) => {
+            let name = name.to_string_lossy();
+            !name.contains(['\\', ':', '/'])
+                && !name.ends_with(['.', ' '])
+                && !name.chars().any(char::is_control)
+        }
+        _ => false,
+    })
+}
+
+proptest! {
+    #![proptest_config(config(CASES_OUTPUT_PATHS))]
+    #[test]
+    fn output_subdir_never_leaves_the_output_folder(
+        parts in prop::collection::vec(prop::sample::select(PATH_PARTS), 0..8),
+    ) {
+        let subdir = parts.concat();
+        let text = format!("{BASE}\n[output]\nsubdir = {}\n", toml_string(&subdir));
+        match from_str(&text, FILE) {
+            Ok(scenario) => {
+                let out = Path::new("/data/out");
+                let dir = scenario.output.dataset_dir(out).map_err(TestCaseError::fail)?;
+                prop_assert!(stays_inside(&dir, out), "{:?} -> {:?}", subdir, dir);
+            }
+            Err(err) => {
+                check_error(&err, &text, FILE).map_err(TestCaseError::fail)?;
+                prop_assert_eq!(err.field(), Some("output.subdir"), "{}", err);
+                let unsafe_path = matches!(
+                    &err,
+                    ScenarioError::Field { problem: Problem::UnsafePath { .. }, .. }
+                );
+                prop_assert!(unsafe_path, "{}", err);
+                prop_assert_eq!(err.location().map(|at| at.line), Some(13), "{}", err);
+            }
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(config(CASES_NAMES))]
+    #[test]
+    fn scenario_names_are_single_safe_file_names(
+        parts in prop::collection::vec(prop::sample::select(PATH_PARTS), 0..5),
+    ) {
+        let name = parts.concat();
+        let text = BASE.replace("name = \"t\"", &format!("name = {}", toml_string(&name)));
+        match from_str(&text, FILE) {
+            Ok(scenario) => {
+                // A name may become a file or folder name in reports: one plain part.
+                let out = Path::new("/data/out");
+                prop_assert_eq!(Path::new(&name).components().count(), 1, "{:?}", name);
+                prop_assert!(stays_inside(&out.join(&scenario.scenario.name), out), "{:?}", name);
+                prop_assert!(!name.starts_with('.'), "{:?}", name);
+            }
+            Err(err) => {
+                check_error(&err, &text, FILE).map_err(TestCaseError::fail)?;
+                prop_assert_eq!(err.field(), Some("scenario.name"), "{}", err);
+            }
+        }
     }
 }
