@@ -12,6 +12,8 @@
 //!   tiny numbers, NaN and infinity, negative sizes, deep nesting, very long strings, wrong
 //!   types, unicode, path traversal);
 //! - library files with random keys, duplicate keys and table headers inserted;
+//! - library files with several numbers scaled or shifted at once, so that more edits pass the
+//!   per-field ranges and reach the checks across fields (and the write-back check);
 //! - `output.subdir` and `scenario.name` built from traversal, separators, drive letters and
 //!   device names: accepted only when they stay inside the output folder (and name one file).
 //!
@@ -41,6 +43,7 @@ const CASES_RANDOM_CUTS: u32 = 8_000;
 const CASES_BYTE_EDITS: u32 = 12_000;
 const CASES_HOSTILE_VALUES: u32 = 6_000;
 const CASES_KEY_INSERTIONS: u32 = 10_000;
+const CASES_NUMERIC_PERTURBATIONS: u32 = 6_000;
 const CASES_OUTPUT_PATHS: u32 = 5_000;
 const CASES_NAMES: u32 = 3_000;
 
@@ -67,6 +70,7 @@ const TOTAL_INPUTS: usize = MIN_TRUNCATIONS
         + CASES_BYTE_EDITS
         + CASES_HOSTILE_VALUES
         + CASES_KEY_INSERTIONS
+        + CASES_NUMERIC_PERTURBATIONS
         + CASES_OUTPUT_PATHS
         + CASES_NAMES) as usize;
 
@@ -663,6 +667,61 @@ fn every_fixed_hostile_value_in_every_value_line() {
         "only {inputs} fixed hostile values"
     );
     assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+/// A value that is a number: its byte range in its file, and the number.
+type NumericValue = (std::ops::Range<usize>, f64);
+
+/// The value lines whose value is a number, by file.
+fn numeric_lines() -> &'static [Vec<NumericValue>] {
+    static LINES: OnceLock<Vec<Vec<NumericValue>>> = OnceLock::new();
+    LINES.get_or_init(|| {
+        let mut by_file = vec![Vec::new(); library_texts().len()];
+        for line in value_lines() {
+            let text = &library_texts()[line.file][line.value.clone()];
+            let parsed = toml::from_str::<toml::Table>(&format!("v = {text}"));
+            let number = match parsed.ok().and_then(|t| t.get("v").cloned()) {
+                Some(toml::Value::Integer(i)) => i as f64,
+                Some(toml::Value::Float(f)) => f,
+                _ => continue,
+            };
+            by_file[line.file].push((line.value.clone(), number));
+        }
+        by_file
+    })
+}
+
+proptest! {
+    #![proptest_config(config(CASES_NUMERIC_PERTURBATIONS))]
+    #[test]
+    fn numeric_perturbations_of_library_files(
+        file in 0_usize..64,
+        edits in prop::collection::vec((any::<prop::sample::Index>(), -3.0_f64..3.0, 0_u8..4), 1..4),
+    ) {
+        let file = file % library_texts().len();
+        let lines = &numeric_lines()[file];
+        prop_assume!(!lines.is_empty());
+        // The new number of each chosen line, the last edit of a line winning.
+        let mut new: Vec<(std::ops::Range<usize>, String)> = Vec::new();
+        for (index, factor, how) in edits {
+            let (range, old) = index.get(lines).clone();
+            let value = match how {
+                0 => old * factor,
+                1 => old + factor,
+                2 => (old * factor).round(),
+                _ => old * 10_f64.powf(factor * 3.0),
+            };
+            let text = if how == 2 { format!("{}", value as i64) } else { format!("{value:?}") };
+            new.retain(|(r, _)| *r != range);
+            new.push((range, text));
+        }
+        new.sort_by_key(|(r, _)| std::cmp::Reverse(r.start));
+        let mut text = library_texts()[file].to_owned();
+        for (range, value) in new {
+            text.replace_range(range, &value);
+        }
+        prop_check(&text)?;
+    }
 }
 
 #[test]
