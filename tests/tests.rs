@@ -2,6 +2,7 @@
 //! link time low.
 
 mod airway_world;
+mod bench_ci;
 mod closed_loop;
 mod fixtures;
 mod generate;

@@ -226,7 +226,8 @@ mod tests {
             recovery_frames_max: Some(10),
             ..ExpectSpec::default()
         };
-        let fields: Vec<&str> = fail.check(&observed()).iter().map(|m| m.field).collect();
+        let misses = fail.check(&observed());
+        let fields: Vec<&str> = misses.iter().map(|m| m.field.as_str()).collect();
         assert_eq!(
             fields,
             [

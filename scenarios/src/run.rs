@@ -594,8 +594,13 @@ pub fn run(
     if let Ok(toml) = scenario.to_toml() {
         write_atomic(&out_dir.join("scenario.toml"), toml.as_bytes())?;
     }
-    crate::bench::write_case_plots(out_dir, &case, std::slice::from_ref(&report), &case.scenario)
-        .map_err(|e| RunError::Metrics(format!("plots: {e}")))?;
+    crate::bench::write_case_plots(
+        out_dir,
+        &case,
+        std::slice::from_ref(&report),
+        &case.scenario,
+    )
+    .map_err(|e| RunError::Metrics(format!("plots: {e}")))?;
     write_atomic(&out_dir.join("junit.xml"), run_junit(&report).as_bytes())?;
     Ok(RunSummary {
         report,
@@ -626,7 +631,10 @@ fn run_junit(report: &RunReport) -> String {
     case.properties = vec![
         ("sr5".to_owned(), format!("{:.6}", report.sr5)),
         ("sr10".to_owned(), format!("{:.6}", report.sr10)),
-        ("ate_mean_mm".to_owned(), format!("{:.6}", report.ate_mean_mm)),
+        (
+            "ate_mean_mm".to_owned(),
+            format!("{:.6}", report.ate_mean_mm),
+        ),
     ];
     crate::junit::JunitReport {
         name: format!("bronchosim run {}", report.scenario),

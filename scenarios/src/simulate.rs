@@ -325,7 +325,9 @@ pub fn simulate_frame(
     subframes: u32,
     thresholds: &DegradedThresholds,
 ) -> Result<SimFrame, SimulateError> {
-    simulate_frame_with(world, renderer, index, shutter_s, subframes, thresholds, true)
+    simulate_frame_with(
+        world, renderer, index, shutter_s, subframes, thresholds, true,
+    )
 }
 
 /// [`simulate_frame`], optionally without rendering the exposure's sub-frames. Without them

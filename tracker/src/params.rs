@@ -84,6 +84,9 @@ pub struct TrackerParams {
     /// Hypotheses (best by their starting cost) refined by Powell on re-initialisation
     /// (1..=`reinit_rolls · reinit_positions`). Default 2.
     pub reinit_refine: usize,
+    /// Consecutive failed frames before re-initialising (1..=30): 1 re-initialises on the
+    /// first failure, as the paper describes. Default 1.
+    pub reinit_after_failures: usize,
 }
 
 impl Default for TrackerParams {
@@ -112,6 +115,7 @@ impl Default for TrackerParams {
             reinit_rolls: 8,
             reinit_positions: 3,
             reinit_refine: 2,
+            reinit_after_failures: 1,
         }
     }
 }
@@ -252,6 +256,12 @@ impl TrackerParams {
             "1..=reinit_rolls·reinit_positions",
         )?;
         check(
+            (1..=30).contains(&self.reinit_after_failures),
+            "reinit_after_failures",
+            self.reinit_after_failures,
+            "1..=30",
+        )?;
+        check(
             self.use_depth || self.use_landmarks || self.use_centerline,
             "use_depth",
             "false (with use_landmarks and use_centerline false)",
@@ -282,13 +292,14 @@ mod tests {
         let err = serde_json::from_str::<TrackerParams>(r#"{"taux": 0.5}"#).expect_err("unknown");
         assert!(err.to_string().contains("taux"), "{err}");
         type Spoil = fn(&mut TrackerParams);
-        let cases: [(&str, Spoil); 6] = [
+        let cases: [(&str, Spoil); 7] = [
             ("tau", |p| p.tau = f64::NAN),
             ("cost_width", |p| p.cost_width = 0),
             ("alpha_depth", |p| p.alpha_depth = -1.0),
             ("min_landmark_score", |p| p.min_landmark_score = 1.5),
             ("vote_window", |p| p.vote_window = 0),
             ("reinit_refine", |p| p.reinit_refine = 100),
+            ("reinit_after_failures", |p| p.reinit_after_failures = 0),
         ];
         for (field, spoil) in cases {
             let mut p = TrackerParams::default();

@@ -14,8 +14,8 @@
 //!    and the vote names a branch, **re-initialises**: poses at `reinit_positions` points along
 //!    the voted branch's centerline (the paper takes its centre only), facing along it, at
 //!    `reinit_rolls` rolls each, are scored once; the `reinit_refine` best are refined by Powell;
-//!    the lowest cost of all (the plain search included) wins, and `reinit` is reported when a
-//!    hypothesis won;
+//!    the lowest cost of all (the plain search included) wins if it passes the `tau` test, and
+//!    `reinit` is reported when a hypothesis won;
 //! 5. the frame is failed when the winning cost is above `tau`, and the tracker is then lost.
 //!
 //! The tracker sees only the [`TrackerMap`] (a loaded airway), the frame camera, the initial pose
@@ -96,6 +96,8 @@ pub struct Tracker<'m> {
     estimate: Pose,
     voter: BranchVoter,
     lost: bool,
+    /// Failed frames in a row up to the last one.
+    failed_streak: usize,
     /// The estimate before `estimate`, when both came from successful frames in a row.
     before: Option<Pose>,
     branches: Vec<BranchId>,
@@ -121,6 +123,7 @@ impl<'m> Tracker<'m> {
             estimate: initial,
             voter: BranchVoter::new(params.vote_window),
             lost: false,
+            failed_streak: 0,
             before: None,
             branches: Vec::new(),
         })
@@ -140,6 +143,7 @@ impl<'m> Tracker<'m> {
     pub fn set_estimate(&mut self, world_from_camera: Pose) {
         self.estimate = world_from_camera;
         self.lost = false;
+        self.failed_streak = 0;
         self.before = None;
     }
 
@@ -180,6 +184,7 @@ impl<'m> Tracker<'m> {
         let centerline_usable = self.params.use_centerline;
         if !(prepared.has_depth() || prepared.detection_count() > 0) {
             self.lost = true;
+            self.failed_streak += 1;
             self.before = None;
             return FrameEstimate {
                 world_from_camera: self.estimate,
@@ -201,8 +206,12 @@ impl<'m> Tracker<'m> {
         let mut reinit = false;
         if self.params.reinit
             && (self.lost || !(best.is_some_and(|b| b.cost <= self.params.tau)))
+            && self.failed_streak + 1 >= self.params.reinit_after_failures
             && let Some(branch) = voted
             && let Some(found) = self.reinitialise(&prepared, branch)
+            // A hypothesis that fails the τ test itself is no recovery: taking it would only
+            // jump the estimate to wherever garbage cues (an occluded frame) fit least badly.
+            && found.cost <= self.params.tau
             && best.is_none_or(|b| found.cost < b.cost)
         {
             best = Some(found);
@@ -211,6 +220,7 @@ impl<'m> Tracker<'m> {
         let evaluations = self.model.evaluations() - evaluations_before;
         let Some(best) = best else {
             self.lost = true;
+            self.failed_streak += 1;
             self.before = None;
             return FrameEstimate {
                 world_from_camera: self.estimate,
@@ -224,6 +234,7 @@ impl<'m> Tracker<'m> {
         };
         let failed = best.cost.is_nan() || best.cost > self.params.tau;
         self.lost = failed;
+        self.failed_streak = if failed { self.failed_streak + 1 } else { 0 };
         self.before = (!failed && !reinit).then_some(self.estimate);
         self.estimate = best.pose;
         FrameEstimate {

@@ -28,8 +28,8 @@ use bronchosim::dataset::{DatasetError, Shard, write_atomic};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-pub use suite::{BUILTIN, Case, CaseSpec, Method, Suite, SuiteError, builtin};
 pub use report::write_case_plots;
+pub use suite::{BUILTIN, Case, CaseSpec, Method, Suite, SuiteError, builtin};
 pub use table::{MethodTable, Pooled, Tables, miss_line, pool};
 
 use crate::expect::{Miss, Observed};
@@ -204,12 +204,11 @@ pub fn run_suite(
                     progress(BenchProgress::Frames { done: *total });
                 }
             };
-            let r = run_case(*index, case, out_dir, &on_frames).map_err(|source| {
-                BenchError::Case {
+            let r =
+                run_case(*index, case, out_dir, &on_frames).map_err(|source| BenchError::Case {
                     case: case.id.clone(),
                     source,
-                }
-            });
+                });
             progress(BenchProgress::CaseDone(case.id.clone()));
             r
         })
@@ -435,7 +434,10 @@ pub fn merge(shards: &[PathBuf], out_dir: &Path) -> Result<BenchSummary, BenchEr
     }
     for (dir, f) in &files {
         for c in &f.cases {
-            copy_tree(&dir.join("cases").join(&c.id), &out_dir.join("cases").join(&c.id))?;
+            copy_tree(
+                &dir.join("cases").join(&c.id),
+                &out_dir.join("cases").join(&c.id),
+            )?;
         }
     }
     let merged = BenchFile {

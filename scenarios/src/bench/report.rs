@@ -71,7 +71,10 @@ pub fn write_case_plots(
     plots::trajectories(
         &dir.join(format!("trajectory_{}.png", spec.name)),
         &TrajectoryPlot {
-            title: format!("{title}: true and estimated ({}) camera positions", spec.name),
+            title: format!(
+                "{title}: true and estimated ({}) camera positions",
+                spec.name
+            ),
             centerlines_mm: flown.centerlines_mm.clone(),
             truth_mm: gt.clone(),
             estimate_mm: track
@@ -95,11 +98,18 @@ pub fn write_case_plots(
 }
 
 /// `success.png` of the whole suite and `report.html`.
-pub(super) fn plots_and_html(out_dir: &Path, file: &BenchFile, tables: &Tables) -> Result<(), String> {
+pub(super) fn plots_and_html(
+    out_dir: &Path,
+    file: &BenchFile,
+    tables: &Tables,
+) -> Result<(), String> {
     plots::success_bars(
         &out_dir.join("success.png"),
         &SuccessBars {
-            title: format!("suite {}: pooled success rates (all frames)", file.suite.name),
+            title: format!(
+                "suite {}: pooled success rates (all frames)",
+                file.suite.name
+            ),
             methods: tables
                 .methods
                 .iter()
@@ -197,10 +207,20 @@ fn html(file: &BenchFile, tables: &Tables) -> String {
         Method::NoCenterline,
         Method::NoReinit,
     ]);
-    table(&mut s, "Table 1: methods, filtered frames", &comparison, true);
+    table(
+        &mut s,
+        "Table 1: methods, filtered frames",
+        &comparison,
+        true,
+    );
     table(&mut s, "Table 1: methods, all frames", &comparison, false);
     table(&mut s, "Table 2: ablation, all frames", &ablation, false);
-    table(&mut s, "Table 2: ablation, filtered frames", &ablation, true);
+    table(
+        &mut s,
+        "Table 2: ablation, filtered frames",
+        &ablation,
+        true,
+    );
     s.push_str("<img src=\"success.png\" alt=\"pooled success rates\">\n");
     let _ = writeln!(
         s,
@@ -249,8 +269,12 @@ fn html(file: &BenchFile, tables: &Tables) -> String {
             id = esc(&c.id),
             frames = c.frames,
             deg = c.degraded_frames,
-            abs = c.depth_absrel.map_or_else(|| "–".to_owned(), |v| format!("{v:.3}")),
-            f1 = c.landmark_f1.map_or_else(|| "–".to_owned(), |v| format!("{v:.3}")),
+            abs = c
+                .depth_absrel
+                .map_or_else(|| "–".to_owned(), |v| format!("{v:.3}")),
+            f1 = c
+                .landmark_f1
+                .map_or_else(|| "–".to_owned(), |v| format!("{v:.3}")),
         );
         for m in &c.methods {
             let events = m.recovery_frames.len();

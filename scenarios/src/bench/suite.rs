@@ -195,7 +195,7 @@ pub enum SuiteError {
         /// The case id.
         case: String,
         /// The scenario's problem.
-        source: ScenarioError,
+        source: Box<ScenarioError>,
     },
     /// A case's overrides make its scenario invalid.
     #[error("suite {file}, case `{case}`: {problem}")]
@@ -205,7 +205,7 @@ pub enum SuiteError {
         /// The case id.
         case: String,
         /// What is wrong, naming the field.
-        problem: crate::Problem,
+        problem: Box<crate::Problem>,
     },
 }
 
@@ -233,7 +233,9 @@ impl Suite {
         };
         let suite: Suite = toml::from_str(text).map_err(|e| invalid(e.to_string()))?;
         if suite.cases.is_empty() {
-            return Err(invalid("`case` is empty: a suite needs at least one case".into()));
+            return Err(invalid(
+                "`case` is empty: a suite needs at least one case".into(),
+            ));
         }
         let mut ids = std::collections::BTreeSet::new();
         for (i, c) in suite.cases.iter().enumerate() {
@@ -277,7 +279,7 @@ impl Suite {
                 let err = |source| SuiteError::Scenario {
                     file: file.to_owned(),
                     case: c.id().to_owned(),
-                    source,
+                    source: Box::new(source),
                 };
                 let mut scenario = library::get(&c.scenario).map_err(err)?;
                 scenario.scenario.name = c.id().to_owned();
@@ -293,7 +295,7 @@ impl Suite {
                     .map_err(|problem| SuiteError::CaseInvalid {
                         file: file.to_owned(),
                         case: c.id().to_owned(),
-                        problem,
+                        problem: Box::new(problem),
                     })?;
                 Ok(Case {
                     id: c.id().to_owned(),
@@ -357,7 +359,10 @@ mod tests {
             .iter()
             .map(|c| c.scenario.flight.frames.expect("frames set"))
             .collect();
-        assert!(frames.iter().all(|f| (1200..=2000).contains(f)), "{frames:?}");
+        assert!(
+            frames.iter().all(|f| (1200..=2000).contains(f)),
+            "{frames:?}"
+        );
         let mean = f64::from(frames.iter().sum::<u32>()) / frames.len() as f64;
         assert!((mean - 1544.0).abs() < 20.0, "mean {mean}");
         for c in &cases {
@@ -378,7 +383,12 @@ mod tests {
         for m in Method::ALL {
             assert_eq!(m.name().parse::<Method>(), Ok(m));
         }
-        assert!("fast".parse::<Method>().unwrap_err().contains("pansv2"));
+        assert!(
+            "fast"
+                .parse::<Method>()
+                .expect_err("unknown method")
+                .contains("pansv2")
+        );
     }
 
     #[test]
@@ -397,10 +407,15 @@ mod tests {
                 format!("{ok}[case.expect.pansv2]\nsr5_min = 1.5\n"),
                 "sr5_min",
             ),
-            (format!("{ok}[[case]]\nscenario = \"quickstart\"\nmethods = [\"pansv2\"]\n"), "used twice"),
+            (
+                format!("{ok}[[case]]\nscenario = \"quickstart\"\nmethods = [\"pansv2\"]\n"),
+                "used twice",
+            ),
             ("name = \"s\"\ncase = []\n".to_owned(), "at least one case"),
         ] {
-            let err = Suite::from_str(&text, "s.toml").expect_err(&text).to_string();
+            let err = Suite::from_str(&text, "s.toml")
+                .expect_err(&text)
+                .to_string();
             assert!(err.contains(needle) && err.contains("s.toml"), "{err}");
         }
         let unknown = ok.replace("quickstart", "no-such-scenario");

@@ -71,7 +71,9 @@ impl Pooled {
             return 0.0;
         }
         let m = self.mean_mm();
-        (self.sum_sq_mm2 / self.frames as f64 - m * m).max(0.0).sqrt()
+        (self.sum_sq_mm2 / self.frames as f64 - m * m)
+            .max(0.0)
+            .sqrt()
     }
 
     /// RMSE, mm.
@@ -304,9 +306,19 @@ impl Tables {
             &comparison,
             true,
         );
-        table(&mut s, "Table 1 (unfiltered): methods, all frames", &comparison, false);
+        table(
+            &mut s,
+            "Table 1 (unfiltered): methods, all frames",
+            &comparison,
+            false,
+        );
         table(&mut s, "Table 2: ablation, all frames", &ablation, false);
-        table(&mut s, "Table 2 (filtered): ablation, non-degraded frames", &ablation, true);
+        table(
+            &mut s,
+            "Table 2 (filtered): ablation, non-degraded frames",
+            &ablation,
+            true,
+        );
 
         let _ = writeln!(s, "## Recovery and time\n");
         let _ = writeln!(
@@ -462,7 +474,10 @@ impl Tables {
 
 /// A miss's line for messages: `where: expect.field bound but got value`.
 pub fn miss_line(place: &str, m: &Miss) -> String {
-    format!("{place}: expect.{} {} but got {}", m.field, m.bound, m.observed)
+    format!(
+        "{place}: expect.{} {} but got {}",
+        m.field, m.bound, m.observed
+    )
 }
 
 #[cfg(test)]

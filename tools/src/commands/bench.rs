@@ -134,7 +134,10 @@ fn print_summary(s: &BenchSummary, out: &std::path::Path) -> CliResult {
             .missed
             .iter()
             .map(|(place, m)| {
-                format!("{place}: expect.{} {} but got {}", m.field, m.bound, m.observed)
+                format!(
+                    "{place}: expect.{} {} but got {}",
+                    m.field, m.bound, m.observed
+                )
             })
             .collect();
         return Err(anyhow::anyhow!(
@@ -158,7 +161,8 @@ fn list() -> CliResult {
                 c.id(),
                 c.scenario,
                 methods.join(", "),
-                c.frames.map_or_else(String::new, |f| format!(" ({f} frames)"))
+                c.frames
+                    .map_or_else(String::new, |f| format!(" ({f} frames)"))
             );
         }
     }
