@@ -34,6 +34,7 @@
 
 pub mod airway;
 pub mod camera;
+pub mod cues;
 mod error;
 pub mod expect;
 pub mod generate;

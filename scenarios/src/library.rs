@@ -35,7 +35,7 @@ macro_rules! bundled {
 }
 
 /// Every bundled file, in the order `list` gives them (the default first, then by name).
-const ENTRIES: [Entry; 19] = bundled![
+const ENTRIES: [Entry; 20] = bundled![
     "quickstart",
     "bubbles-at-carina",
     "breathing-left-lower",
@@ -49,6 +49,7 @@ const ENTRIES: [Entry; 19] = bundled![
     "landmark-swaps",
     "large-patient",
     "mucus-on-lens",
+    "onnx-depth",
     "over-exposure",
     "poor-depth-cues",
     "small-patient",

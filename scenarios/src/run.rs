@@ -18,9 +18,7 @@ use std::time::Instant;
 use bronchosim::artifacts::DegradedThresholds;
 use bronchosim::dataset::{DatasetError, write_atomic};
 use bronchosim::pose::{StampedPose, to_tum};
-use bronchosim_tracker::cues::{
-    CueInput, CueQuality, CueQualitySummary, CueSource, CueTruth, PerturbedCues, RgbFrame,
-};
+use bronchosim_tracker::cues::{CueInput, CueQuality, CueQualitySummary, CueTruth, RgbFrame};
 use bronchosim_tracker::metrics::{FrameFlags, RunMetrics, frame_errors};
 use bronchosim_tracker::{Tracker, TrackerMap};
 use rayon::prelude::*;
@@ -254,14 +252,14 @@ pub fn run(
         .world_from_camera;
     let mut tracker = Tracker::new(&map, &world.camera, &params, initial)
         .map_err(|e| RunError::Tracker(e.to_string()))?;
-    let mut source = PerturbedCues::new(
+    let mut source = crate::cues::cue_source(
         &scenario.cues,
         world.camera.width,
         world.camera.height,
         bronchosim::seed::stable_hash(world.seed, "run.cues", 0),
-    )
-    .map_err(|e| RunError::Tracker(e.to_string()))?
-    .with_tree(world.airway.tree());
+        world.airway.tree(),
+        &options.scenario_dir,
+    )?;
     let thresholds = DegradedThresholds::default();
     let (w, h) = (world.camera.width, world.camera.height);
 

@@ -21,8 +21,8 @@ use toml::de::{DeTable, DeValue};
 
 use crate::airway::{AirwaySource, AirwaySpec};
 use crate::camera::{CameraSpec, scale};
+use crate::cues::CueSpec;
 use bronchosim_tracker::TrackerParams;
-use bronchosim_tracker::cues::PerturbedCueParams;
 
 use crate::error::{Location, Problem, ScenarioError};
 use crate::expect::ExpectSpec;
@@ -89,9 +89,10 @@ pub struct Scenario {
     /// What is written where inside the output folder.
     #[serde(default)]
     pub output: OutputSpec,
-    /// The ground-truth-perturbed cue models of a closed-loop run (`bronchosim run`).
+    /// The cue models of a closed-loop run (`bronchosim run`): ground truth perturbed, or
+    /// ONNX networks on the rendered frames.
     #[serde(default)]
-    pub cues: PerturbedCueParams,
+    pub cues: CueSpec,
     /// The tracker's weights, threshold and switches (`bronchosim run`).
     #[serde(default)]
     pub tracker: TrackerParams,
@@ -452,17 +453,7 @@ impl Scenario {
             event.validate().map_err(|e| artifact_problem(i, e))?;
         }
         self.output.validate()?;
-        self.cues.validate().map_err(|e| match e {
-            bronchosim_tracker::cues::CueParamError::Invalid {
-                field,
-                value,
-                allowed,
-            } => Problem::OutOfRange {
-                field: format!("cues.{field}"),
-                value,
-                allowed,
-            },
-        })?;
+        self.cues.validate()?;
         self.tracker.validate().map_err(|e| Problem::OutOfRange {
             field: format!("tracker.{}", e.field),
             value: e.value,

@@ -15,16 +15,29 @@
 //! - [`PerturbedCues`] (`"perturbed"`): ground truth erred the way networks err, every knob in
 //!   the scenario's `[cues]` section ([`PerturbedCueParams`]), seeded;
 //! - [`CueQuality`]: depth AbsRel after a scale-and-shift fit and landmark precision, recall
-//!   and F1 over a run, for the run's metrics ([`CueQualitySummary`]).
+//!   and F1 over a run, for the run's metrics ([`CueQualitySummary`]);
+//! - `onnx::OnnxDepthCue` (`"onnx-depth"`) and `onnx::OnnxLandmarkCue` (`"onnx-landmarks"`),
+//!   feature `onnx`: networks on the RGB frames, set up by [`OnnxDepthParams`] and
+//!   [`OnnxLandmarkParams`] (plain data, always compiled, so a scenario can name them);
+//! - [`CombinedCues`]: depth from one source, landmarks from another.
 
 use bronchosim::labels::FrameLabels;
 
+#[cfg(feature = "onnx")]
+pub mod onnx;
+mod onnx_combine;
+mod onnx_params;
 mod params;
 mod perturbed;
 mod quality;
 #[cfg(test)]
 mod tests;
 
+pub use onnx_combine::CombinedCues;
+pub use onnx_params::{
+    ChannelOrder, ClipLayout, IMAGENET_MEAN, IMAGENET_STD, MAX_CLIP_LEN, MAX_INPUT_SIDE,
+    OnnxDepthParams, OnnxInput, OnnxLandmarkParams,
+};
 pub use params::{
     CueParamError, DepthNoiseParams, DepthOutput, LandmarkNoiseParams, PerturbedCueParams,
 };
