@@ -453,7 +453,9 @@ duration_s = 4.0
         let source = cue_source(&s.cues, 48, 40, 1, &tree, here).expect("file model");
         assert_eq!(source.clip_len(), 16);
         let s = parse("\n[cues.onnx_depth]\nmodel = \"missing.onnx\"\n").expect("valid");
-        let err = cue_source(&s.cues, 48, 40, 1, &tree, here).expect_err("missing");
+        let Err(err) = cue_source(&s.cues, 48, 40, 1, &tree, here) else {
+            panic!("a missing file is refused");
+        };
         assert_eq!(err.field(), "cues.onnx_depth.model");
         let msg = err.to_string();
         assert!(
@@ -465,7 +467,9 @@ duration_s = 4.0
              names = \"missing.json\"\n",
         )
         .expect("valid");
-        let err = cue_source(&s.cues, 48, 40, 1, &tree, here).expect_err("missing");
+        let Err(err) = cue_source(&s.cues, 48, 40, 1, &tree, here) else {
+            panic!("a missing file is refused");
+        };
         assert_eq!(err.field(), "cues.onnx_landmarks.names", "{err}");
     }
 
