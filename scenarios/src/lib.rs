@@ -35,6 +35,7 @@
 pub mod airway;
 pub mod bench;
 pub mod camera;
+pub mod cues;
 mod error;
 pub mod expect;
 pub mod generate;

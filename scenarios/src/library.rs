@@ -49,6 +49,7 @@ const ENTRIES: [Entry; 20] = bundled![
     "landmark-swaps",
     "large-patient",
     "mucus-on-lens",
+    "onnx-depth",
     "over-exposure",
     "paper-procedure",
     "poor-depth-cues",
