@@ -163,6 +163,10 @@ fn check_bundled(field: &str, path: &Path, names: bool) -> Result<(), Problem> {
 }
 
 /// `path` as written in the scenario, relative to `scenario_dir` unless absolute.
+#[cfg_attr(
+    not(feature = "onnx"),
+    expect(dead_code, reason = "only the ONNX loaders resolve model paths")
+)]
 fn resolve(path: &Path, scenario_dir: &Path) -> PathBuf {
     if path.is_absolute() {
         path.to_path_buf()
