@@ -200,7 +200,8 @@ impl Model {
         // What the file declares; unknown ("?") and symbolic ("height") parts are left open.
         // (tract prints a partial fact as `?` where it knows nothing.)
         let dt = format!("{:?}", fact.datum_type);
-        if dt != "?" && dt != format!("{:?}", DatumType::F32) {
+        let f32_name = format!("{:?}", DatumType::F32);
+        if dt != "?" && dt != f32_name {
             return Err(input_err(format!(
                 "its element type is {dt}; allowed: f32, {allowed}"
             )));
@@ -374,8 +375,7 @@ fn preprocess(frame: &RgbFrame<'_>, input: &OnnxInput, out: &mut [f32], plane_st
     let px = |x: usize, y: usize, k: usize| f32::from(frame.pixels[(y * src_w + x) * 3 + k]);
     for (j, &(y0, y1, fy)) in ys.iter().enumerate() {
         for (i, &(x0, x1, fx)) in xs.iter().enumerate() {
-            for c in 0..3 {
-                let k = src[c];
+            for (c, &k) in src.iter().enumerate() {
                 let top = px(x0, y0, k) * (1.0 - fx) + px(x1, y0, k) * fx;
                 let bottom = px(x0, y1, k) * (1.0 - fx) + px(x1, y1, k) * fx;
                 let v = top * (1.0 - fy) + bottom * fy;
