@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use bronchosim_scenarios::run::{RunOptions, RunProgress, run as run_closed_loop};
+use bronchosim_tracker::cues::{DepthOutput, OnnxDepthParams, OnnxLandmarkParams};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -29,14 +30,60 @@ pub struct RunArgs {
     /// Never re-initialise after a failure (as PANS without recovery).
     #[arg(long)]
     pub no_reinit: bool,
+    /// Depth from this ONNX model on the rendered frames instead of the scenario's depth cue
+    /// (replaces the model of `[cues.onnx_depth]`, or adds one with the defaults: 378×378
+    /// ImageNet-normalised RGB; see `--depth-output`). `bundled:depth-inverse-square` names the
+    /// fixture compiled into bronchosim.
+    #[arg(long, value_name = "FILE")]
+    pub depth_model: Option<String>,
+    /// What `--depth-model` outputs when the scenario has no `[cues.onnx_depth]`: `depth`
+    /// (relative depth) or `disparity` (Depth-Anything-style inverse depth).
+    #[arg(long, value_name = "KIND", default_value = "disparity", value_parser = ["depth", "disparity"])]
+    pub depth_output: String,
+    /// Landmarks from this ONNX model on clips of frames instead of the scenario's landmark
+    /// cue (needs `--landmark-names`).
+    #[arg(long, value_name = "FILE", requires = "landmark_names")]
+    pub landmark_model: Option<String>,
+    /// The JSON sidecar naming the landmark model's output rows (`["Trachea", "RMB", ...]`).
+    #[arg(long, value_name = "FILE", requires = "landmark_model")]
+    pub landmark_names: Option<String>,
     /// Replace the files of a non-empty output folder.
     #[arg(long)]
     pub force: bool,
 }
 
+/// A model path from the command line: relative to the working folder (the scenario's own paths
+/// are relative to its file), `bundled:NAME` as it is.
+fn cli_path(p: &str) -> PathBuf {
+    if p.starts_with("bundled:") {
+        return PathBuf::from(p);
+    }
+    std::path::absolute(p).unwrap_or_else(|_| PathBuf::from(p))
+}
+
 /// Runs `bronchosim run`; exits 1 when the scenario's `[expect]` bounds are missed.
 pub fn run(args: &RunArgs) -> CliResult {
-    let (scenario, scenario_dir) = scenario_arg::resolve(args.scenario.as_deref())?;
+    let (mut scenario, scenario_dir) = scenario_arg::resolve(args.scenario.as_deref())?;
+    if let Some(model) = &args.depth_model {
+        let output = if args.depth_output == "depth" {
+            DepthOutput::Depth
+        } else {
+            DepthOutput::Disparity
+        };
+        let params = scenario.cues.onnx_depth.get_or_insert_with(|| OnnxDepthParams {
+            output,
+            ..OnnxDepthParams::new(cli_path(model))
+        });
+        params.model = cli_path(model);
+    }
+    if let (Some(model), Some(names)) = (&args.landmark_model, &args.landmark_names) {
+        let params = scenario
+            .cues
+            .onnx_landmarks
+            .get_or_insert_with(|| OnnxLandmarkParams::new(cli_path(model), cli_path(names)));
+        params.model = cli_path(model);
+        params.names = cli_path(names);
+    }
     let options = RunOptions {
         no_depth: args.no_depth,
         no_landmarks: args.no_landmarks,
