@@ -44,6 +44,7 @@ pub mod run;
 mod schema;
 pub mod simulate;
 mod spans;
+pub mod track;
 
 pub use error::{Location, Problem, ScenarioError};
 pub use schema::{
