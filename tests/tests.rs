@@ -5,3 +5,4 @@ mod airway_world;
 mod closed_loop;
 mod fixtures;
 mod generate;
+mod track;

@@ -59,6 +59,16 @@ enum Command {
     ///
     /// Example: bronchosim run --out out/run
     Run(commands::run::RunArgs),
+    /// Track a recorded video (a folder of PNG/JPEG frames) through an airway with ONNX depth
+    /// (and landmark) networks: writes est.tum (TUM, for `bronchosim eval` and evo),
+    /// frames.csv (per frame: cost, failed, re-initialised, evaluations, branch, terms),
+    /// summary.json and overlays/ (the virtual view at the estimate over the real frame, with
+    /// detected and projected landmarks), to see whether the tracker locks on.
+    ///
+    /// Example: bronchosim track --airway out/p7 --frames out/p7/rgb --camera out/p7/camera.json
+    /// --init "0 -2 60 1 0 0 0" --depth-model bundled:depth-inverse-square --depth-output depth
+    /// --out out/track
+    Track(commands::track::TrackArgs),
     /// List the bundled scenario library, or check a scenario file.
     ///
     /// Example: bronchosim scenarios check my-scenario.toml
@@ -83,6 +93,7 @@ fn main() -> ExitCode {
         Command::ContactSheet(args) => commands::contact_sheet::run(&args),
         Command::Run(args) => commands::run::run(&args),
         Command::Scenarios(args) => commands::scenarios::run(&args),
+        Command::Track(args) => commands::track::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

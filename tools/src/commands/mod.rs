@@ -9,3 +9,4 @@ pub mod render;
 pub mod run;
 pub mod scenario_arg;
 pub mod scenarios;
+pub mod track;
