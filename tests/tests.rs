@@ -6,3 +6,4 @@ mod bench_ci;
 mod closed_loop;
 mod fixtures;
 mod generate;
+mod track;
