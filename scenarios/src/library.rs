@@ -35,7 +35,7 @@ macro_rules! bundled {
 }
 
 /// Every bundled file, in the order `list` gives them (the default first, then by name).
-const ENTRIES: [Entry; 20] = bundled![
+const ENTRIES: [Entry; 21] = bundled![
     "quickstart",
     "bubbles-at-carina",
     "breathing-left-lower",
