@@ -70,10 +70,13 @@ pub fn run(args: &RunArgs) -> CliResult {
         } else {
             DepthOutput::Disparity
         };
-        let params = scenario.cues.onnx_depth.get_or_insert_with(|| OnnxDepthParams {
-            output,
-            ..OnnxDepthParams::new(cli_path(model))
-        });
+        let params = scenario
+            .cues
+            .onnx_depth
+            .get_or_insert_with(|| OnnxDepthParams {
+                output,
+                ..OnnxDepthParams::new(cli_path(model))
+            });
         params.model = cli_path(model);
     }
     if let (Some(model), Some(names)) = (&args.landmark_model, &args.landmark_names) {
