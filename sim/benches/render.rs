@@ -59,9 +59,20 @@ fn poses(tree: &AirwayTree) -> Vec<Pose> {
         .collect()
 }
 
-/// A/B of packet traversals on one thread, interleaved so that load drift hits both alike.
-fn ab(scene: &Scene, poses: &[Pose]) {
-    let camera = Camera::default_bronchoscope();
+/// The traversals the A/B compares, in its print order.
+const AB_MODES: [&str; 4] = [
+    "packets, binary tree + interval test (intersect_packet)",
+    "packets, binary tree (intersect_packet_binary)",
+    "single rays, wide tree (intersect_range)",
+    "single rays, binary tree (intersect_range_binary)",
+];
+
+/// A/B of the traversals on one thread at `side`×`side` (the default camera scaled), interleaved
+/// so that load drift hits all alike: CPU ms per frame for each of [`AB_MODES`].
+fn ab(scene: &Scene, poses: &[Pose], side: u32) -> [f64; AB_MODES.len()] {
+    let camera = Camera::default_bronchoscope()
+        .scaled(side, side)
+        .expect("the default camera scales");
     let rays = bronchosim::camera::RayTable::new(&camera);
     let w = camera.width as usize;
     let h = camera.height as usize;
@@ -74,8 +85,8 @@ fn ab(scene: &Scene, poses: &[Pose]) {
                 let mut lo = [0f32; 16];
                 let mut hi = [0f32; 16];
                 let mut n = 0;
-                for y in ty..ty + 4 {
-                    for x in tx..tx + 4 {
+                for y in ty..(ty + 4).min(h) {
+                    for x in tx..(tx + 4).min(w) {
                         let d = rays.dirs_camera[y * w + x];
                         dirs[n] = rot * d;
                         lo[n] = camera.near_mm as f32 / d.z;
@@ -85,59 +96,68 @@ fn ab(scene: &Scene, poses: &[Pose]) {
                 }
                 let mut hits = [None; 16];
                 let o = pose.translation_mm;
+                let bvh = &scene.bvh;
                 match mode {
-                    0 => scene.bvh.intersect_packet(o, &dirs, &lo, &hi, &mut hits),
-                    1 => scene
-                        .bvh
-                        .intersect_packet_binary(o, &dirs, &lo, &hi, &mut hits),
-                    4 => scene
-                        .bvh
-                        .intersect_packet_wide(o, &dirs, &lo, &hi, &mut hits),
+                    0 => bvh.intersect_packet(o, &dirs[..n], &lo[..n], &hi[..n], &mut hits[..n]),
+                    1 => bvh.intersect_packet_binary(
+                        o,
+                        &dirs[..n],
+                        &lo[..n],
+                        &hi[..n],
+                        &mut hits[..n],
+                    ),
                     2 => {
-                        for j in 0..16 {
-                            hits[j] = scene.bvh.intersect_range(o, dirs[j], lo[j], hi[j]);
+                        for j in 0..n {
+                            hits[j] = bvh.intersect_range(o, dirs[j], lo[j], hi[j]);
                         }
                     }
-                    3 => {
-                        for j in 0..16 {
-                            hits[j] = scene.bvh.intersect_range_binary(o, dirs[j], lo[j], hi[j]);
+                    _ => {
+                        for j in 0..n {
+                            hits[j] = bvh.intersect_range_binary(o, dirs[j], lo[j], hi[j]);
                         }
                     }
-                    _ => {}
                 }
                 sum += hits.iter().flatten().map(|h| h.t_mm).sum::<f32>();
             }
         }
         sum
     };
-    let mut cpu = [0f64; 5];
+    // Enough frames per round that a round lasts ≫ the 10 ms tick of small frames.
+    let repeats = (65_536 / (w * h)).max(1);
+    let mut cpu = [0f64; AB_MODES.len()];
     for round in 0..3 {
         for (b, slot) in cpu.iter_mut().enumerate() {
             let t0 = thread_cpu_s();
-            for pose in poses {
-                black_box(cast(pose, b));
+            for _ in 0..repeats {
+                for pose in poses {
+                    black_box(cast(pose, b));
+                }
             }
             if round > 0 {
                 *slot += thread_cpu_s() - t0;
             }
         }
     }
-    let frames = 2.0 * poses.len() as f64;
-    eprintln!(
-        "A/B one thread 256x256: packets binary + interval test {:.2} ms, binary {:.2} ms, wide {:.2} ms; single rays wide {:.2} ms, binary {:.2} ms CPU per frame",
-        cpu[0] * 1e3 / frames,
-        cpu[1] * 1e3 / frames,
-        cpu[4] * 1e3 / frames,
-        cpu[2] * 1e3 / frames,
-        cpu[3] * 1e3 / frames,
-    );
+    let frames = (2 * repeats * poses.len()) as f64;
+    for (slot, name) in cpu.iter_mut().zip(AB_MODES) {
+        *slot *= 1e3 / frames;
+        eprintln!("A/B one thread {side}x{side}: {name}: {slot:.3} ms CPU per frame");
+    }
+    cpu
 }
 
 fn bench_render(c: &mut Criterion) {
     let (scene, tree) = scene();
     let poses = poses(&tree);
-    if std::env::var_os("RENDER_AB").is_some() {
-        ab(&scene, &poses);
+    if let Some(value) = std::env::var_os("RENDER_AB") {
+        // `RENDER_AB=1` runs every size; `RENDER_AB=16` (or 32, 256) just that one.
+        let sides: Vec<u32> = match value.to_str().and_then(|v| v.parse().ok()) {
+            Some(side) if side > 1 => vec![side],
+            _ => vec![16, 32, 256],
+        };
+        for side in sides {
+            ab(&scene, &poses, side);
+        }
         return;
     }
     eprintln!(

@@ -33,6 +33,21 @@ impl View {
         }
     }
 
+    /// Casts one pixel's ray between the z clip planes: exactly one ray of [`Self::cast_block`].
+    #[inline]
+    fn cast_one(&self, scene: &Scene, d: Vec3) -> Option<Hit> {
+        if d.z.is_nan() || d.z <= 0.0 {
+            return None;
+        }
+        let inv_z = 1.0 / d.z;
+        scene.bvh.intersect_range(
+            self.origin_mm,
+            self.world_from_camera * d,
+            self.near_mm * inv_z,
+            self.far_mm * inv_z,
+        )
+    }
+
     /// Casts a block of whole image rows (at most [`TILE`] of them, `width` pixels each) in
     /// `TILE`×`TILE` packets and hands every pixel's result to `emit(index in block, result)`.
     /// Each pixel's result equals a single-ray `Bvh::intersect_range` between the z clip planes
@@ -356,6 +371,10 @@ impl DepthRenderer {
         }
         let view = View::new(&self.camera, pose);
         let dirs = &self.rays.dirs_camera;
+        // Single rays on the wide tree, not packets: at 16×16 and 32×32 neighbouring rays are
+        // ≈ 4–8° apart, too far for a packet to share nodes, and the wide traversal measured
+        // 37 % (16×16) and 24 % (32×32) faster than 4×4 packets (`RENDER_AB=1` in
+        // `sim/benches/render.rs`). The hits are the same: packets equal single rays.
         match branch_ids {
             Some(ids) => {
                 if ids.len() != n {
@@ -365,32 +384,22 @@ impl DepthRenderer {
                         expected: n,
                     });
                 }
-                let w = self.camera.width as usize;
-                for ((depth_block, id_block), dir_block) in depth_mm
-                    .chunks_mut(w * TILE)
-                    .zip(ids.chunks_mut(w * TILE))
-                    .zip(dirs.chunks(w * TILE))
-                {
-                    view.cast_block(scene, dir_block, w, |i, r| match r {
-                        Some((hit, _)) => {
-                            depth_block[i] = hit.t_mm * dir_block[i].z;
-                            id_block[i] = hit_branch(scene, &hit);
+                for ((depth, id), d) in depth_mm.iter_mut().zip(ids.iter_mut()).zip(dirs) {
+                    match view.cast_one(scene, *d) {
+                        Some(hit) => {
+                            *depth = hit.t_mm * d.z;
+                            *id = hit_branch(scene, &hit);
                         }
                         None => {
-                            depth_block[i] = 0.0;
-                            id_block[i] = Frame::NO_BRANCH;
+                            *depth = 0.0;
+                            *id = Frame::NO_BRANCH;
                         }
-                    });
+                    }
                 }
             }
             None => {
-                let w = self.camera.width as usize;
-                for (depth_block, dir_block) in
-                    depth_mm.chunks_mut(w * TILE).zip(dirs.chunks(w * TILE))
-                {
-                    view.cast_block(scene, dir_block, w, |i, r| {
-                        depth_block[i] = r.map_or(0.0, |(h, _)| h.t_mm * dir_block[i].z);
-                    });
+                for (depth, d) in depth_mm.iter_mut().zip(dirs) {
+                    *depth = view.cast_one(scene, *d).map_or(0.0, |h| h.t_mm * d.z);
                 }
             }
         }
