@@ -14,6 +14,12 @@ use crate::raycast::{Hit, PACKET_SIZE};
 const TILE: usize = 4;
 const _: () = assert!(TILE * TILE == PACKET_SIZE);
 
+/// Narrowest image that [`DepthRenderer`] casts in packets; narrower ones cast single rays on
+/// the wide tree, which measured faster there. CPU ms per frame on one thread, trachea poses,
+/// `RENDER_AB=<side>` in `sim/benches/render.rs`, single rays against packets: 16×16 0.32 / 0.49,
+/// 32×32 1.17 / 1.53, 64×64 4.63 / 4.16, 128×128 16.8 / 11.6, 256×256 63 / 35.
+const PACKET_MIN_WIDTH: usize = 48;
+
 /// The frame-wide part of a ray cast: where the camera is and its clip range.
 #[derive(Clone, Copy)]
 struct View {
@@ -369,21 +375,26 @@ impl DepthRenderer {
                 expected: n,
             });
         }
+        if let Some(ids) = &branch_ids
+            && ids.len() != n
+        {
+            return Err(RenderError::BufferSize {
+                buffer: "branch_ids",
+                len: ids.len(),
+                expected: n,
+            });
+        }
         let view = View::new(&self.camera, pose);
         let dirs = &self.rays.dirs_camera;
-        // Single rays on the wide tree, not packets: at 16×16 and 32×32 neighbouring rays are
-        // ≈ 4–8° apart, too far for a packet to share nodes, and the wide traversal measured
-        // 37 % (16×16) and 24 % (32×32) faster than 4×4 packets (`RENDER_AB=1` in
-        // `sim/benches/render.rs`). The hits are the same: packets equal single rays.
+        let w = self.camera.width as usize;
+        if w >= PACKET_MIN_WIDTH {
+            self.render_packets(scene, &view, depth_mm, branch_ids);
+            return Ok(());
+        }
+        // Small grids cast single rays on the wide tree: neighbouring rays are ≈ 4–8° apart
+        // at 16×16 and 32×32, too far for a packet to share nodes (see `PACKET_MIN_WIDTH`).
         match branch_ids {
             Some(ids) => {
-                if ids.len() != n {
-                    return Err(RenderError::BufferSize {
-                        buffer: "branch_ids",
-                        len: ids.len(),
-                        expected: n,
-                    });
-                }
                 for ((depth, id), d) in depth_mm.iter_mut().zip(ids.iter_mut()).zip(dirs) {
                     match view.cast_one(scene, *d) {
                         Some(hit) => {
@@ -404,5 +415,47 @@ impl DepthRenderer {
             }
         }
         Ok(())
+    }
+
+    /// [`Self::render`] in `TILE`×`TILE` packets, for grids wide enough that neighbouring rays
+    /// share BVH nodes.
+    fn render_packets(
+        &self,
+        scene: &Scene,
+        view: &View,
+        depth_mm: &mut [f32],
+        branch_ids: Option<&mut [u16]>,
+    ) {
+        let w = self.camera.width as usize;
+        let dirs = &self.rays.dirs_camera;
+        match branch_ids {
+            Some(ids) => {
+                for ((depth_block, id_block), dir_block) in depth_mm
+                    .chunks_mut(w * TILE)
+                    .zip(ids.chunks_mut(w * TILE))
+                    .zip(dirs.chunks(w * TILE))
+                {
+                    view.cast_block(scene, dir_block, w, |i, r| match r {
+                        Some((hit, _)) => {
+                            depth_block[i] = hit.t_mm * dir_block[i].z;
+                            id_block[i] = hit_branch(scene, &hit);
+                        }
+                        None => {
+                            depth_block[i] = 0.0;
+                            id_block[i] = Frame::NO_BRANCH;
+                        }
+                    });
+                }
+            }
+            None => {
+                for (depth_block, dir_block) in
+                    depth_mm.chunks_mut(w * TILE).zip(dirs.chunks(w * TILE))
+                {
+                    view.cast_block(scene, dir_block, w, |i, r| {
+                        depth_block[i] = r.map_or(0.0, |(h, _)| h.t_mm * dir_block[i].z);
+                    });
+                }
+            }
+        }
     }
 }

@@ -302,6 +302,21 @@ fn fast_path_matches_the_full_renderer() {
         .expect("sizes match");
     assert_eq!(depth_only, depth);
     assert_eq!(full.render(&scene, &pose, Channels::DEPTH).depth_mm, depth);
+    // Grids wide enough for packets agree too.
+    let wide_camera = Camera::default_bronchoscope()
+        .scaled(128, 128)
+        .expect("valid");
+    let wide = DepthRenderer::new(&wide_camera).expect("valid");
+    let mut wide_depth = vec![0.0; 128 * 128];
+    let mut wide_ids = vec![0u16; 128 * 128];
+    wide.render(&scene, &pose, &mut wide_depth, Some(&mut wide_ids))
+        .expect("sizes match");
+    let wide_frame =
+        CpuRenderer::new(&wide_camera)
+            .expect("valid")
+            .render(&scene, &pose, Channels::ALL);
+    assert_eq!(wide_depth, wide_frame.depth_mm);
+    assert_eq!(wide_ids, wide_frame.branch_ids);
     // Wrong buffer sizes are errors, not panics.
     let mut short = vec![0.0; 10];
     let err = fast
