@@ -1,5 +1,6 @@
 //! The `[output]` section, and paths that can never leave the output folder.
 
+use std::fs;
 use std::path::{Component, Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -73,6 +74,32 @@ impl OutputPath {
             reason,
         })
     }
+}
+
+/// Checks that `dir` can take a command's outputs: a missing folder is fine (the command creates
+/// it), a file is not, and neither is a folder with something in it unless `force` is on
+/// (`replaced` says what `--force` would replace). `error(reason, dir)` builds the command's own
+/// error.
+pub(crate) fn check_out_dir<E>(
+    dir: &Path,
+    force: bool,
+    replaced: &str,
+    error: impl FnOnce(String, PathBuf) -> E,
+) -> Result<(), E> {
+    if dir.is_file() {
+        return Err(error(
+            "--out must be a folder, but a file is there".to_owned(),
+            dir.to_path_buf(),
+        ));
+    }
+    let non_empty = fs::read_dir(dir).is_ok_and(|mut r| r.next().is_some());
+    if non_empty && !force {
+        return Err(error(
+            format!("output folder is not empty (pass --force to replace {replaced})"),
+            dir.to_path_buf(),
+        ));
+    }
+    Ok(())
 }
 
 /// Device names Windows reserves in every folder (`NUL`, `COM1.txt`): a path through one

@@ -176,11 +176,7 @@ pub struct SuccessBars {
 /// for their name stay unlabelled) with light separators at each change; dashed lines mark
 /// [`SR_THRESHOLDS_MM`].
 pub fn error_over_time(path: &Path, series: &ErrorSeries) -> Result<(), PlotError> {
-    check_error_series(series).map_err(|(field, problem)| PlotError::Invalid {
-        field,
-        problem,
-        path: path.to_path_buf(),
-    })?;
+    check_error_series(series).map_err(invalid_at(path))?;
     render_png(path, ERROR_SIZE_PX, |root| {
         draw_error_over_time(root, series)
     })
@@ -190,11 +186,7 @@ pub fn error_over_time(path: &Path, series: &ErrorSeries) -> Result<(), PlotErro
 /// patient right on the image left as radiologists view it; z up) and a sagittal panel (y
 /// across, anterior left, viewed from the patient's left; z up), at the same equal scale.
 pub fn trajectories(path: &Path, plot: &TrajectoryPlot) -> Result<(), PlotError> {
-    check_trajectories(plot).map_err(|(field, problem)| PlotError::Invalid {
-        field,
-        problem,
-        path: path.to_path_buf(),
-    })?;
+    check_trajectories(plot).map_err(invalid_at(path))?;
     render_png(path, TRAJECTORY_SIZE_PX, |root| {
         draw_trajectories(root, plot)
     })
@@ -203,16 +195,21 @@ pub fn trajectories(path: &Path, plot: &TrajectoryPlot) -> Result<(), PlotError>
 /// Writes the success-rate bar chart ([`BARS_SIZE_PX`]) to `path`: SR-5 and SR-10 side by side
 /// per method, in percent, each value printed above its bar.
 pub fn success_bars(path: &Path, bars: &SuccessBars) -> Result<(), PlotError> {
-    check_bars(bars).map_err(|(field, problem)| PlotError::Invalid {
-        field,
-        problem,
-        path: path.to_path_buf(),
-    })?;
+    check_bars(bars).map_err(invalid_at(path))?;
     render_png(path, BARS_SIZE_PX, |root| draw_success_bars(root, bars))
 }
 
 /// (field, problem) of the first thing wrong with the input.
 type Invalid = (String, String);
+
+/// Turns an [`Invalid`] into the error for the figure at `path`.
+fn invalid_at(path: &Path) -> impl FnOnce(Invalid) -> PlotError + '_ {
+    move |(field, problem)| PlotError::Invalid {
+        field,
+        problem,
+        path: path.to_path_buf(),
+    }
+}
 type Root<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
 type DrawResult = Result<(), Box<dyn Error>>;
 

@@ -25,6 +25,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::expect::{ExpectSpec, Miss, Observed};
+use crate::output::check_out_dir;
 use crate::render::Backend;
 use crate::simulate::{PatientWorld, Renderer, SimFrame, SimulateError, simulate_frame_with};
 use crate::{Problem, Scenario};
@@ -109,7 +110,8 @@ pub struct Timing {
 }
 
 impl Timing {
-    fn of(values: &[f64]) -> Timing {
+    /// Median and nearest-rank 95th percentile of the finite values (0 for none).
+    pub(crate) fn of(values: &[f64]) -> Timing {
         let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
         v.sort_by(f64::total_cmp);
         let rank = |q: f64| -> f64 {
@@ -581,7 +583,9 @@ pub fn run(
     progress: &(dyn Fn(RunProgress) + Sync),
 ) -> Result<RunSummary, RunError> {
     scenario.validate()?;
-    check_output(out_dir, options.force)?;
+    check_out_dir(out_dir, options.force, "the run's files", |reason, path| {
+        RunError::Output { reason, path }
+    })?;
     let method = MethodSpec {
         name: "run".to_owned(),
         params: run_params(scenario, options),
@@ -641,24 +645,6 @@ fn run_junit(report: &RunReport) -> String {
     .to_xml()
 }
 
-fn check_output(dir: &Path, force: bool) -> Result<(), RunError> {
-    if dir.is_file() {
-        return Err(RunError::Output {
-            reason: "--out must be a folder, but a file is there".to_owned(),
-            path: dir.to_path_buf(),
-        });
-    }
-    let non_empty = fs::read_dir(dir).is_ok_and(|mut r| r.next().is_some());
-    if non_empty && !force {
-        return Err(RunError::Output {
-            reason: "output folder is not empty (pass --force to replace the run's files)"
-                .to_owned(),
-            path: dir.to_path_buf(),
-        });
-    }
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     use super::Timing;
@@ -666,6 +652,9 @@ mod tests {
     #[test]
     fn timing_uses_the_median_and_nearest_rank_p95() {
         let t = Timing::of(&[5.0, 1.0, 3.0, 2.0, 4.0]);
+        assert_eq!((t.median, t.p95), (3.0, 5.0));
+        // Non-finite samples (a frame that was never timed) are left out.
+        let t = Timing::of(&[5.0, 1.0, f64::NAN, 3.0, 2.0, f64::INFINITY, 4.0]);
         assert_eq!((t.median, t.p95), (3.0, 5.0));
         let values: Vec<f64> = (1..=100).map(f64::from).collect();
         let t = Timing::of(&values);

@@ -55,6 +55,7 @@ use bronchosim_tracker::cues::{CueInput, CueSource, RgbFrame};
 use bronchosim_tracker::{Tracker, TrackerError, TrackerMap, TrackerParams};
 use serde::Serialize;
 
+use crate::output::check_out_dir;
 use crate::run::Timing;
 
 mod overlay;
@@ -307,7 +308,12 @@ impl Recording {
         let camera = Camera::load(&inputs.camera_path)?;
         let initial = parse_init(&inputs.init)?;
         inputs.params.validate().map_err(TrackerError::from)?;
-        check_output(&inputs.out_dir, inputs.force)?;
+        check_out_dir(
+            &inputs.out_dir,
+            inputs.force,
+            "est.tum, frames.csv, summary.json and overlays/",
+            |reason, path| TrackError::Output { reason, path },
+        )?;
         let frames = list_frames(&inputs.frames_dir)?;
         for (index, path) in frames.iter().enumerate() {
             let (width, height) = read_dimensions(index, path)?;
@@ -499,10 +505,10 @@ impl Recording {
             cue_errors,
             reinit_count: reinit_frames.len(),
             reinit_frames,
-            track_ms_per_frame: timing(&timings.track_ms),
-            cue_ms_per_frame: timing(&timings.cue_ms),
-            total_ms_per_frame: timing(&timings.total_ms),
-            evaluations_per_frame: timing(&timings.evaluations),
+            track_ms_per_frame: Timing::of(&timings.track_ms),
+            cue_ms_per_frame: Timing::of(&timings.cue_ms),
+            total_ms_per_frame: Timing::of(&timings.total_ms),
+            evaluations_per_frame: Timing::of(&timings.evaluations),
             out_dir: self.out_dir.clone(),
         };
         write_atomic(&stage.dir.join(EST_FILE), to_tum(&est).as_bytes())?;
@@ -552,30 +558,6 @@ fn ms_since(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
-/// Median and nearest-rank 95th percentile of the finite values (0 for none), as the closed
-/// loop's `metrics.json` reports them.
-fn timing(values: &[f64]) -> Timing {
-    let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
-    v.sort_by(f64::total_cmp);
-    if v.is_empty() {
-        return Timing {
-            median: 0.0,
-            p95: 0.0,
-        };
-    }
-    let n = v.len();
-    let median = if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    };
-    let k = ((0.95 * n as f64).ceil() as usize).clamp(1, n);
-    Timing {
-        median,
-        p95: v[k - 1],
-    }
-}
-
 /// A CSV field, quoted when it holds a comma, a quote or a line break.
 fn csv_field(text: &str) -> String {
     if text.contains([',', '"', '\n', '\r']) {
@@ -583,25 +565,6 @@ fn csv_field(text: &str) -> String {
     } else {
         text.to_owned()
     }
-}
-
-fn check_output(dir: &Path, force: bool) -> Result<(), TrackError> {
-    if dir.is_file() {
-        return Err(TrackError::Output {
-            reason: "--out must be a folder, but a file is there".to_owned(),
-            path: dir.to_path_buf(),
-        });
-    }
-    let non_empty = fs::read_dir(dir).is_ok_and(|mut r| r.next().is_some());
-    if non_empty && !force {
-        return Err(TrackError::Output {
-            reason: "output folder is not empty (pass --force to replace est.tum, frames.csv, \
-                     summary.json and overlays/)"
-                .to_owned(),
-            path: dir.to_path_buf(),
-        });
-    }
-    Ok(())
 }
 
 /// The frames of `dir`: files with a [`FRAME_EXTENSIONS`] extension, sorted by file name.

@@ -33,6 +33,7 @@ pub use suite::{BUILTIN, Case, CaseSpec, Method, Suite, SuiteError, builtin};
 pub use table::{MethodTable, Pooled, Tables, miss_line, pool};
 
 use crate::expect::{Miss, Observed};
+use crate::output::check_out_dir;
 use crate::run::{MethodSpec, RunError, RunProgress, fly};
 
 /// `bench.json`'s schema version.
@@ -183,7 +184,12 @@ pub fn run_suite(
 ) -> Result<BenchSummary, BenchError> {
     let file_name = format!("suite {}", suite.name);
     let cases = suite.resolve(&file_name)?;
-    check_output(out_dir, options.force)?;
+    check_out_dir(
+        out_dir,
+        options.force,
+        "the bench's files",
+        |reason, path| BenchError::Output { reason, path },
+    )?;
     let owned: Vec<(usize, &Case)> = cases
         .iter()
         .enumerate()
@@ -364,7 +370,9 @@ pub fn merge(shards: &[PathBuf], out_dir: &Path) -> Result<BenchSummary, BenchEr
     if shards.is_empty() {
         return Err(BenchError::Merge("no shard folders given".to_owned()));
     }
-    check_output(out_dir, false)?;
+    check_out_dir(out_dir, false, "the bench's files", |reason, path| {
+        BenchError::Output { reason, path }
+    })?;
     let mut files = Vec::with_capacity(shards.len());
     for dir in shards {
         let path = dir.join("bench.json");
@@ -468,24 +476,6 @@ fn copy_tree(from: &Path, to: &Path) -> Result<(), BenchError> {
             let bytes = fs::read(&path).map_err(io("read", &path))?;
             write_atomic(&target, &bytes)?;
         }
-    }
-    Ok(())
-}
-
-fn check_output(dir: &Path, force: bool) -> Result<(), BenchError> {
-    if dir.is_file() {
-        return Err(BenchError::Output {
-            reason: "--out must be a folder, but a file is there".to_owned(),
-            path: dir.to_path_buf(),
-        });
-    }
-    let non_empty = fs::read_dir(dir).is_ok_and(|mut r| r.next().is_some());
-    if non_empty && !force {
-        return Err(BenchError::Output {
-            reason: "output folder is not empty (pass --force to replace the bench's files)"
-                .to_owned(),
-            path: dir.to_path_buf(),
-        });
     }
     Ok(())
 }

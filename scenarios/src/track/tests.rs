@@ -497,10 +497,7 @@ fn a_truncated_frame_aborts_the_job_and_leaves_nothing_behind() {
 }
 
 #[test]
-fn timings_use_the_median_and_nearest_rank_p95() {
-    let t = timing(&[5.0, 1.0, 3.0, 2.0, 4.0, f64::NAN]);
-    assert_eq!((t.median, t.p95), (3.0, 5.0));
-    assert_eq!(timing(&[]).median, 0.0);
+fn csv_fields_are_quoted_when_needed() {
     assert_eq!(csv_field("a,b"), "\"a,b\"");
     assert_eq!(csv_field("say \"x\""), "\"say \"\"x\"\"\"");
     assert_eq!(csv_field("plain"), "plain");
