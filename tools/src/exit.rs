@@ -30,6 +30,21 @@ impl fmt::Debug for CliError {
 }
 
 impl CliError {
+    /// The message for the terminal: the error and its causes joined by `: `, leaving out a
+    /// cause whose text is already there (library errors often quote their source, and
+    /// `anyhow`'s `{:#}` would print it a second time).
+    pub fn message(&self) -> String {
+        let mut text = self.error.to_string();
+        for cause in self.error.chain().skip(1) {
+            let cause = cause.to_string();
+            if !text.contains(&cause) {
+                text.push_str(": ");
+                text.push_str(&cause);
+            }
+        }
+        text
+    }
+
     /// The process exit code for this error.
     pub fn exit_code(&self) -> ExitCode {
         match self.kind {
@@ -63,5 +78,45 @@ impl<T, E: Into<anyhow::Error>> Classify<T> for Result<T, E> {
             kind: Kind::Failed,
             error: e.into(),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A library error that quotes its source in its own message.
+    #[derive(Debug)]
+    struct Quoting {
+        source: std::io::Error,
+    }
+
+    impl fmt::Display for Quoting {
+        fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            write!(f, "cannot read scenario file ({}): a.toml", self.source)
+        }
+    }
+
+    impl std::error::Error for Quoting {
+        fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+            Some(&self.source)
+        }
+    }
+
+    #[test]
+    fn a_quoted_cause_is_printed_once_and_a_new_one_is_kept() {
+        let io = || std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        let quoted: CliResult = Err(Quoting { source: io() }).bad_input();
+        let e = quoted.expect_err("an error");
+        assert_eq!(
+            e.message(),
+            "cannot read scenario file (no such file): a.toml"
+        );
+        assert_eq!(e.kind, Kind::BadInput);
+        let wrapped: CliResult = Err(anyhow::Error::new(io()).context("--gt x.tum")).failed();
+        assert_eq!(
+            wrapped.expect_err("an error").message(),
+            "--gt x.tum: no such file"
+        );
     }
 }

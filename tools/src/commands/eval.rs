@@ -25,8 +25,12 @@ pub struct EvalArgs {
 
 /// Runs `bronchosim eval`.
 pub fn run(args: &EvalArgs) -> CliResult {
-    let gt = read_tum(&args.gt).bad_input()?;
-    let est = read_tum(&args.est).bad_input()?;
+    let gt = read_tum(&args.gt)
+        .with_context(|| format!("--gt {}", args.gt.display()))
+        .bad_input()?;
+    let est = read_tum(&args.est)
+        .with_context(|| format!("--est {}", args.est.display()))
+        .bad_input()?;
     let errors = frame_errors(&gt, &est);
     let metrics = TrajectoryMetrics::from_errors(&errors)
         .with_context(|| {
