@@ -87,6 +87,25 @@ pub struct TrackerParams {
     /// Consecutive failed frames before re-initialising (1..=30): 1 re-initialises on the
     /// first failure, as the paper describes. Default 1.
     pub reinit_after_failures: usize,
+    /// Frames of the voting window that must name the voted branch, the current frame among
+    /// them, before re-initialising on it (1..=`vote_window`). The paper re-initialises "after
+    /// the field of view recovers" and the detector recognises landmarks: a frame without
+    /// detections, or one whose lone (false-alarm) detection names a far branch, is no such
+    /// recovery. 1 = re-initialise whenever the current frame votes for the window's winner.
+    /// Default 2: measured on suite `paper10`'s patient-01 (SR-5 0.740 with 1, 0.774 with 2,
+    /// 0.722 with 3, before the motion prior; see `docs/benchmarks.md`).
+    pub reinit_min_votes: usize,
+    /// Weight of the motion prior of the frame-to-frame search (≥ 0 and finite; 0 = none):
+    /// `alpha_motion · |x|²` is added to the cost Powell minimises, `x` the pose increment from
+    /// the search's start (the previous estimate or the constant-velocity prediction; mm, and
+    /// lever-mm for rotations). Along directions the cues do not observe (axial position in a
+    /// straight tube, where relative depth looks the same at every depth; everything on a blind
+    /// frame) the image terms are flat and noise would walk the estimate; the prior keeps it on
+    /// the motion model there and is negligible where the image terms have a clear minimum. The
+    /// reported cost and the τ test leave it out; re-initialisation searches do not use it.
+    /// Default 1e-3 (a 3 mm step costs 0.009, a 10 mm one 0.1): measured on patient-01, SR-5
+    /// 0.774 without, 0.794 at 3e-4, 0.825 at 1e-3, 0.818 at 3e-3, 0.810 at 1e-2.
+    pub alpha_motion: f64,
 }
 
 impl Default for TrackerParams {
@@ -116,6 +135,8 @@ impl Default for TrackerParams {
             reinit_positions: 3,
             reinit_refine: 2,
             reinit_after_failures: 1,
+            reinit_min_votes: 2,
+            alpha_motion: 1e-3,
         }
     }
 }
@@ -261,6 +282,13 @@ impl TrackerParams {
             self.reinit_after_failures,
             "1..=30",
         )?;
+        weight("alpha_motion", self.alpha_motion)?;
+        check(
+            self.reinit_min_votes >= 1 && self.reinit_min_votes <= self.vote_window,
+            "reinit_min_votes",
+            self.reinit_min_votes,
+            "1..=vote_window frames",
+        )?;
         check(
             self.use_depth || self.use_landmarks || self.use_centerline,
             "use_depth",
@@ -292,7 +320,7 @@ mod tests {
         let err = serde_json::from_str::<TrackerParams>(r#"{"taux": 0.5}"#).expect_err("unknown");
         assert!(err.to_string().contains("taux"), "{err}");
         type Spoil = fn(&mut TrackerParams);
-        let cases: [(&str, Spoil); 7] = [
+        let cases: [(&str, Spoil); 9] = [
             ("tau", |p| p.tau = f64::NAN),
             ("cost_width", |p| p.cost_width = 0),
             ("alpha_depth", |p| p.alpha_depth = -1.0),
@@ -300,6 +328,8 @@ mod tests {
             ("vote_window", |p| p.vote_window = 0),
             ("reinit_refine", |p| p.reinit_refine = 100),
             ("reinit_after_failures", |p| p.reinit_after_failures = 0),
+            ("reinit_min_votes", |p| p.reinit_min_votes = 6),
+            ("alpha_motion", |p| p.alpha_motion = f64::INFINITY),
         ];
         for (field, spoil) in cases {
             let mut p = TrackerParams::default();

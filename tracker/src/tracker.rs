@@ -9,9 +9,12 @@
 //!    window's winner is the branch of the centerline term (without a vote: the branch nearest
 //!    the previous estimate);
 //! 3. minimises the cost with Powell over a pose increment around the previous estimate
-//!    ([`crate::increment`]), at most `max_evaluations` evaluations;
+//!    ([`crate::increment`]), at most `max_evaluations` evaluations, with the motion prior
+//!    `alpha_motion · |x|²` on the increment `x` from the search's start added to the cost (so
+//!    that directions the cues do not observe stay on the motion model);
 //! 4. when the final cost is above `tau` (the paper's failure test), or the tracker was lost,
-//!    and the vote names a branch, **re-initialises**: poses at `reinit_positions` points along
+//!    and the view has recovered — this frame's detections name the window's winner and at
+//!    least `reinit_min_votes` frames of the window do — **re-initialises**: poses at `reinit_positions` points along
 //!    the voted branch's centerline (the paper takes its centre only), facing along it, at
 //!    `reinit_rolls` rolls each, are scored once; the `reinit_refine` best are refined by Powell;
 //!    the lowest cost of all (the plain search included) wins if it passes the `tau` test, and
@@ -202,12 +205,16 @@ impl<'m> Tracker<'m> {
             centerline_branches(self.map, b, &mut self.branches);
         }
         let start = self.start(&prepared);
-        let mut best = self.search(&prepared, &start);
+        let mut best = self.search(&prepared, &start, self.params.alpha_motion);
         let mut reinit = false;
         if self.params.reinit
             && (self.lost || !(best.is_some_and(|b| b.cost <= self.params.tau)))
             && self.failed_streak + 1 >= self.params.reinit_after_failures
             && let Some(branch) = voted
+            // The view has recovered: this frame's detections name the voted branch, and
+            // enough frames of the window agree (a lone false alarm is no location).
+            && vote.is_some_and(|v| v.branch == branch)
+            && self.voter.support(branch) >= self.params.reinit_min_votes
             && let Some(found) = self.reinitialise(&prepared, branch)
             // A hypothesis that fails the τ test itself is no recovery: taking it would only
             // jump the estimate to wherever garbage cues (an occluded frame) fit least badly.
@@ -269,8 +276,10 @@ impl<'m> Tracker<'m> {
         }
     }
 
-    /// Powell from `start`; the lowest cost seen. `None` when `start` cannot be charted.
-    fn search(&mut self, cues: &PreparedCues, start: &Pose) -> Option<Found> {
+    /// Powell from `start` on the cost plus the motion prior `alpha_motion · |x|²`; the
+    /// candidate lowest by that sum, with its cost (prior left out). `None` when `start` cannot
+    /// be charted.
+    fn search(&mut self, cues: &PreparedCues, start: &Pose, alpha_motion: f64) -> Option<Found> {
         let chart = PoseIncrement::new(start, self.params.lever_mm).ok()?;
         let options = PowellOptions {
             xtol: self.params.xtol,
@@ -282,22 +291,23 @@ impl<'m> Tracker<'m> {
         };
         let (map, params, branches) = (self.map, &self.params, &self.branches);
         let model = &mut self.model;
-        let mut best: Option<Found> = None;
+        let mut best: Option<(f64, Found)> = None;
         let result = minimize(
             |x: &[f64; 6]| {
                 let pose = chart.candidate(x);
                 let (cost, terms) = model.evaluate(map, params, cues, branches, &pose);
-                if best.is_none_or(|b| cost < b.cost) {
-                    best = Some(Found { pose, cost, terms });
+                let total = cost + alpha_motion * x.iter().map(|v| v * v).sum::<f64>();
+                if best.is_none_or(|(t, _)| total < t) {
+                    best = Some((total, Found { pose, cost, terms }));
                 }
                 // +1 turns scipy's relative stop rule into an absolute one (see `ftol`).
-                cost + 1.0
+                total + 1.0
             },
             [0.0; 6],
             &options,
         );
         result.ok()?;
-        best.filter(|b| b.cost.is_finite())
+        best.map(|(_, b)| b).filter(|b| b.cost.is_finite())
     }
 
     /// Re-initialisation hypotheses along `branch` (see the module docs); the best refined one.
@@ -333,7 +343,7 @@ impl<'m> Tracker<'m> {
         scored.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         let mut best: Option<Found> = None;
         for &(_, _, pose) in scored.iter().take(self.params.reinit_refine) {
-            if let Some(found) = self.search(cues, &pose)
+            if let Some(found) = self.search(cues, &pose, 0.0)
                 && best.is_none_or(|b| found.cost < b.cost)
             {
                 best = Some(found);

@@ -98,6 +98,15 @@ impl BranchVoter {
         self.history.clear();
     }
 
+    /// Frames in the window whose location is `branch`: how consistently the detections name
+    /// it (a lone false alarm gives 1).
+    pub fn support(&self, branch: BranchId) -> usize {
+        self.history
+            .iter()
+            .filter(|v| v.is_some_and(|v| v.branch == branch))
+            .count()
+    }
+
     /// The branch with the largest total vote in the window, if any frame voted.
     pub fn winner(&self) -> Option<BranchId> {
         let mut totals: BTreeMap<BranchId, (f64, usize)> = BTreeMap::new();

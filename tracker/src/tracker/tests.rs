@@ -214,8 +214,96 @@ fn voting_places_the_camera_in_the_common_ancestor_of_what_it_sees() {
         Some(id("LMB")),
         "the oldest RMB vote left the window"
     );
+    assert_eq!(voter.support(id("LMB")), 2);
+    assert_eq!(voter.support(id("RMB")), 1);
+    assert_eq!(voter.support(id("Trachea")), 0);
     voter.push(None);
     voter.push(None);
     voter.push(None);
     assert_eq!(voter.winner(), None, "an empty window names nothing");
+    assert_eq!(voter.support(id("LMB")), 0);
+}
+
+/// Perfect depth of `pose` with a single detection of `branch` (a false alarm when the camera
+/// cannot see it), in the middle of the frame.
+fn lone_detection(camera: &Camera, pose: &Pose, branch: &str) -> Cues {
+    let mut cues = perfect_cues(camera, pose);
+    cues.landmarks = vec![LandmarkDetection {
+        branch: branch.into(),
+        score: 0.9,
+        u: camera.width as f32 / 2.0,
+        v: camera.height as f32 / 2.0,
+    }];
+    cues
+}
+
+#[test]
+fn a_lone_false_alarm_does_not_trigger_a_reinitialisation() {
+    let camera = frame_camera();
+    let poses = flight(10, 1.0, 30.0);
+    // Frames without detections empty the window, then one frame names a far branch: with
+    // `reinit_min_votes = 1` the tracker searches that branch, with the default (2) it holds.
+    let run = |min_votes: usize| {
+        let params = TrackerParams {
+            reinit_min_votes: min_votes,
+            ..test_params()
+        };
+        let mut tracker = Tracker::new(map(), &camera, &params, poses[0]).expect("tracker");
+        for truth in &poses[..6] {
+            let mut cues = perfect_cues(&camera, truth);
+            cues.landmarks.clear();
+            tracker.track(Some(&cues));
+        }
+        tracker.track(Some(&lone_detection(&camera, &poses[6], "LB6")))
+    };
+    let paper = run(1);
+    let (jump_mm, _) = pose_error(&poses[6], &paper.world_from_camera);
+    assert!(
+        paper.reinit && jump_mm > 20.0,
+        "the paper's rule re-initialises into LB6 on the false alarm: {jump_mm} mm, {paper:?}"
+    );
+    let held = run(2);
+    assert!(!held.reinit, "{held:?}");
+    assert!(
+        held.evaluations <= test_params().max_evaluations + 2,
+        "no re-initialisation search: {held:?}"
+    );
+    let (error_mm, _) = pose_error(&poses[6], &held.world_from_camera);
+    assert!(error_mm < 5.0, "{error_mm} mm");
+}
+
+#[test]
+fn the_motion_prior_holds_the_search_near_its_start() {
+    let camera = frame_camera();
+    let poses = flight(4, 1.0, 30.0);
+    let truth = poses[2];
+    // The estimate 3 mm off the truth, sideways: the cues pull it back unless the prior
+    // (absurdly strong here) holds it.
+    let side = truth.transform_vector(Vec3::X) * 3.0;
+    let start = Pose::new(truth.rotation, truth.translation_mm + side);
+    let error_from = |alpha_motion: f64| {
+        let params = TrackerParams {
+            alpha_motion,
+            motion_model: false,
+            ..test_params()
+        };
+        let mut tracker = Tracker::new(map(), &camera, &params, start).expect("tracker");
+        let est = tracker.track(Some(&perfect_cues(&camera, &truth)));
+        pose_error(&truth, &est.world_from_camera).0
+    };
+    let free = error_from(0.0);
+    let held = error_from(1.0);
+    assert!(
+        free < 1.5,
+        "without the prior the search finds the truth: {free} mm"
+    );
+    assert!(
+        held > 2.0,
+        "a strong prior keeps the estimate near its start: {held} mm"
+    );
+    let weak = error_from(1e-3);
+    assert!(
+        weak < 1.5,
+        "the default-sized prior does not stop a real correction: {weak} mm"
+    );
 }
