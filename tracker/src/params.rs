@@ -68,7 +68,13 @@ pub struct TrackerParams {
     /// Start each search from the better (by cost) of the previous estimate and a
     /// constant-velocity prediction from the last two estimates. Default true.
     pub motion_model: bool,
-    /// Rotation lever of the pose increment, mm ([`crate::increment`]; > 0). Default 10.
+    /// Rotation lever of the pose increment, mm ([`crate::increment`]; > 0). Default 30 (the
+    /// chart's own [`crate::increment::DEFAULT_LEVER_MM`] is 10): one increment unit is then
+    /// 1/30 rad ≈ 1.9°, so the motion prior (`alpha_motion`) charges a frame-to-frame turn of
+    /// 15° — which the scope does not make, but a search sliding along the rotation–translation
+    /// ambiguity of a tube does — as much as a 7.9 mm step. Measured with the motion prior at
+    /// 1e-3: patient-01 SR-5 0.825 at 10, 0.801 at 20, 0.837 at 30; `bubbles-at-carina` 0.944 →
+    /// 0.967, `mucus-on-lens` 0.893 → 0.897 (10 → 30).
     pub lever_mm: f64,
     /// Landmark distance charged for a detected branch that the candidate pose cannot see, in
     /// image diagonals (0..=2). Default 0.5.
@@ -128,7 +134,7 @@ impl Default for TrackerParams {
             ftol: 2e-4,
             line_tol: 0.02,
             motion_model: true,
-            lever_mm: 10.0,
+            lever_mm: 30.0,
             missing_landmark_penalty: 0.5,
             centerline_cap: 8.0,
             reinit_rolls: 8,
