@@ -14,9 +14,10 @@
 //!    that directions the cues do not observe stay on the motion model);
 //! 4. when the final cost is above `tau` (the paper's failure test), or the tracker was lost,
 //!    and the view has recovered — this frame's detections name the window's winner and at
-//!    least `reinit_min_votes` frames of the window do — **re-initialises**: poses at `reinit_positions` points along
-//!    the voted branch's centerline (the paper takes its centre only), facing along it, at
-//!    `reinit_rolls` rolls each, are scored once; the `reinit_refine` best are refined by Powell;
+//!    least `reinit_min_votes` frames of the window do — **re-initialises**: poses at
+//!    `reinit_positions` points along the voted branch's centerline (the paper takes its centre
+//!    only), facing along it, at `reinit_rolls` rolls each, are scored once; the
+//!    `reinit_refine` best are refined by Powell;
 //!    the lowest cost of all (the plain search included) wins if it passes the `tau` test, and
 //!    `reinit` is reported when a hypothesis won;
 //! 5. the frame is failed when the winning cost is above `tau`, and the tracker is then lost.
