@@ -6,8 +6,12 @@
 //!    all (cues `None`, a depth cue of holes and no usable detection) the frame is **failed**,
 //!    the pose is held, and the tracker is marked lost;
 //! 2. adds the frame's branch-level location to the voting window ([`crate::voting`]); the
-//!    window's winner is the branch of the centerline term (without a vote: the branch nearest
-//!    the previous estimate);
+//!    centerline term takes the best of the window winner's neighbourhood (the branch, its
+//!    parent and children) and that of the branch nearest the previous estimate: the paper
+//!    constrains to the voted branch only, but a vote lags a carina by a window and a false
+//!    alarm can win a window of blind frames, and then the term drags a good estimate towards a
+//!    branch it is not in (on `paper10` patient-06 PANSv2 scored below its own no-centerline
+//!    ablation that way);
 //! 3. minimises the cost with Powell over a pose increment around the previous estimate
 //!    ([`crate::increment`]), at most `max_evaluations` evaluations, with the motion prior
 //!    `alpha_motion · |x|²` on the increment `x` from the search's start added to the cost (so
@@ -200,10 +204,21 @@ impl<'m> Tracker<'m> {
                 terms: CostTerms::default(),
             };
         }
-        let hint = voted.or_else(|| self.map.nearest_branch(self.estimate.translation_mm));
+        // The centerline term takes the best of the voted branch's neighbourhood and the
+        // estimate's own (see the module docs): a lagging or false vote cannot drag a good
+        // estimate off its branch.
         self.branches.clear();
-        if let Some(b) = hint.filter(|_| centerline_usable) {
-            centerline_branches(self.map, b, &mut self.branches);
+        if centerline_usable {
+            let own = self.map.nearest_branch(self.estimate.translation_mm);
+            let mut extra = Vec::new();
+            for b in [voted, own].into_iter().flatten() {
+                centerline_branches(self.map, b, &mut extra);
+                for id in &extra {
+                    if !self.branches.contains(id) {
+                        self.branches.push(*id);
+                    }
+                }
+            }
         }
         let start = self.start(&prepared);
         let mut best = self.search(&prepared, &start, self.params.alpha_motion);

@@ -307,3 +307,32 @@ fn the_motion_prior_holds_the_search_near_its_start() {
         "the default-sized prior does not stop a real correction: {weak} mm"
     );
 }
+
+#[test]
+fn a_far_vote_does_not_drag_the_centerline_term_off_the_estimates_branch() {
+    let camera = frame_camera();
+    let poses = flight(8, 1.0, 30.0);
+    // Every frame names LB6 (a false alarm the window then votes for) while the camera flies
+    // down the trachea; without re-initialisation the search stays where the cues are.
+    let params = TrackerParams {
+        reinit: false,
+        ..test_params()
+    };
+    let mut tracker = Tracker::new(map(), &camera, &params, poses[0]).expect("tracker");
+    let mut last = None;
+    for truth in &poses {
+        last = Some(tracker.track(Some(&lone_detection(&camera, truth, "LB6"))));
+    }
+    let last = last.expect("frames");
+    assert_eq!(last.branch_voted.as_deref(), Some("LB6"), "{last:?}");
+    // The term takes the best of the voted branch's neighbourhood and the estimate's own, so
+    // it is the trachea's (small), not LB6's capped penalty.
+    let centerline = last.terms.centerline.expect("the term is on");
+    assert!(
+        centerline < 0.5 * params.centerline_cap,
+        "centerline term {centerline} against a cap of {}",
+        params.centerline_cap
+    );
+    let (error_mm, _) = pose_error(&poses[7], &last.world_from_camera);
+    assert!(error_mm < 5.0, "{error_mm} mm, {last:?}");
+}
