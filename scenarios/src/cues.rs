@@ -9,12 +9,13 @@
 //! `bundled:NAME` for a model compiled into bronchosim ([`BUNDLED_MODELS`]), which is how the
 //! bundled library's scenarios name theirs: they work from any folder, by name or as a file.
 
+use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 
 use bronchosim::anatomy::AirwayTree;
 use bronchosim_tracker::cues::{
     CombinedCues, CueParamError, CueSource, DepthNoiseParams, LandmarkNoiseParams, OnnxDepthParams,
-    OnnxLandmarkParams, PerturbedCueParams, PerturbedCues,
+    OnnxLandmarkParams, PerturbedCueParams, PerturbedCues, RgbFrame,
 };
 use serde::{Deserialize, Serialize};
 
@@ -344,6 +345,52 @@ mod onnx {
         _: &Path,
     ) -> Result<Box<dyn CueSource + Send>, Problem> {
         Err(no_onnx("cues.onnx_landmarks"))
+    }
+}
+
+/// The last frames a cue source sees (oldest first): RGB8 pixels of `width × height` frames,
+/// at most `len` of them (at least one).
+pub(crate) struct Clip {
+    frames: VecDeque<Vec<u8>>,
+    width: u32,
+    height: u32,
+    len: usize,
+}
+
+impl Clip {
+    /// An empty clip for a source that looks at `len` frames.
+    pub(crate) fn new(width: u32, height: u32, len: usize) -> Clip {
+        Clip {
+            frames: VecDeque::new(),
+            width,
+            height,
+            len: len.max(1),
+        }
+    }
+
+    /// Adds the newest frame, dropping the oldest past the clip's length.
+    pub(crate) fn push(&mut self, pixels: Vec<u8>) {
+        self.frames.push_back(pixels);
+        while self.frames.len() > self.len {
+            self.frames.pop_front();
+        }
+    }
+
+    /// The frames as the cue source takes them, oldest first.
+    pub(crate) fn views(&self) -> Vec<RgbFrame<'_>> {
+        self.frames
+            .iter()
+            .map(|pixels| RgbFrame {
+                width: self.width,
+                height: self.height,
+                pixels,
+            })
+            .collect()
+    }
+
+    /// The newest frame's pixels (empty before the first).
+    pub(crate) fn newest(&self) -> &[u8] {
+        self.frames.back().map_or(&[][..], Vec::as_slice)
     }
 }
 

@@ -9,7 +9,6 @@
 //! Outputs (DESIGN.md): `gt.tum` and `est.tum` (evo reads both: `evo_ape tum gt.tum est.tum`),
 //! `errors.csv` (one row per frame), `metrics.json` and the resolved `scenario.toml`.
 
-use std::collections::VecDeque;
 use std::fmt::Write as _;
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -18,12 +17,13 @@ use std::time::Instant;
 use bronchosim::artifacts::DegradedThresholds;
 use bronchosim::dataset::{DatasetError, write_atomic};
 use bronchosim::pose::{StampedPose, to_tum};
-use bronchosim_tracker::cues::{CueInput, CueQuality, CueQualitySummary, CueTruth, RgbFrame};
+use bronchosim_tracker::cues::{CueInput, CueQuality, CueQualitySummary, CueTruth};
 use bronchosim_tracker::metrics::{FrameError, FrameFlags, RunMetrics, frame_errors};
 use bronchosim_tracker::{Tracker, TrackerMap, TrackerParams};
 use rayon::prelude::*;
 use serde::Serialize;
 
+use crate::cues::Clip;
 use crate::expect::{ExpectSpec, Miss, Observed};
 use crate::output::check_out_dir;
 use crate::render::Backend;
@@ -329,7 +329,7 @@ pub fn fly(
     let needs_rgb = source.needs_rgb();
 
     let mut quality = CueQuality::new();
-    let mut clip: VecDeque<Vec<u8>> = VecDeque::new();
+    let mut clip = Clip::new(w, h, source.clip_len());
     let mut truth = Vec::with_capacity(frames);
     let mut tracks: Vec<Vec<TrackedFrame>> = vec![Vec::with_capacity(frames); methods.len()];
     for start in (0..frames).step_by(BATCH) {
@@ -352,7 +352,7 @@ pub fn fly(
         let mut batch_cues = Vec::with_capacity(batch.len());
         for mut sim in batch {
             // The frame moves into the clip: the cue source sees it there, nothing else needs it.
-            clip.push_back(std::mem::take(&mut sim.rgb));
+            clip.push(std::mem::take(&mut sim.rgb));
             let frame_truth = CueTruth {
                 depth_mm: &sim.clean.depth_mm,
                 labels: &sim.labels,
@@ -360,17 +360,7 @@ pub fn fly(
                 blur_px: sim.blur_px,
                 degraded: sim.degraded,
             };
-            while clip.len() > source.clip_len().max(1) {
-                clip.pop_front();
-            }
-            let views: Vec<RgbFrame<'_>> = clip
-                .iter()
-                .map(|px| RgbFrame {
-                    width: w,
-                    height: h,
-                    pixels: px,
-                })
-                .collect();
+            let views = clip.views();
             let input = CueInput {
                 index: sim.index,
                 t_s: sim.sample.t_s,

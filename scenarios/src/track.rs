@@ -39,7 +39,6 @@
 //!   a line from each detection to the projection of the same branch, and a header with the
 //!   frame number, cost, `FAIL` and `REINIT`.
 
-use std::collections::VecDeque;
 use std::fmt::Write as _;
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -51,10 +50,11 @@ use bronchosim::dataset::{DatasetError, write_atomic};
 use bronchosim::images::encode_rgb_png;
 use bronchosim::pose::{Pose, StampedPose, to_tum};
 use bronchosim::render::{Channels, CpuRenderer, Frame, RenderError};
-use bronchosim_tracker::cues::{CueInput, CueSource, RgbFrame};
+use bronchosim_tracker::cues::{CueInput, CueSource};
 use bronchosim_tracker::{Tracker, TrackerError, TrackerMap, TrackerParams};
 use serde::Serialize;
 
+use crate::cues::Clip;
 use crate::output::check_out_dir;
 use crate::run::Timing;
 
@@ -385,7 +385,7 @@ impl Recording {
         let overlay_dir = stage.dir.join(OVERLAY_DIR);
         let (w, h) = (self.camera.width, self.camera.height);
         let total = self.frames.len();
-        let mut clip: VecDeque<Vec<u8>> = VecDeque::new();
+        let mut clip = Clip::new(w, h, source.clip_len());
         let mut est = Vec::with_capacity(total);
         let mut csv = format!("{CSV_HEADER}\n");
         let mut timings = Timings::default();
@@ -395,18 +395,8 @@ impl Recording {
         let mut virtual_view = Frame::default();
         for (index, path) in self.frames.iter().enumerate() {
             let frame_started = Instant::now();
-            clip.push_back(decode_frame(index, path, &self.camera)?);
-            while clip.len() > source.clip_len().max(1) {
-                clip.pop_front();
-            }
-            let views: Vec<RgbFrame<'_>> = clip
-                .iter()
-                .map(|pixels| RgbFrame {
-                    width: w,
-                    height: h,
-                    pixels,
-                })
-                .collect();
+            clip.push(decode_frame(index, path, &self.camera)?);
+            let views = clip.views();
             let t_s = self.times_s[index];
             let input = CueInput {
                 index,
@@ -478,7 +468,7 @@ impl Recording {
                 let pixels = overlay::compose(&overlay::OverlayInput {
                     width: w,
                     height: h,
-                    real: clip.back().map_or(&[][..], Vec::as_slice),
+                    real: clip.newest(),
                     virtual_rgb: &virtual_view.rgb,
                     detections,
                     min_score: self.params.min_landmark_score,
@@ -717,14 +707,7 @@ struct Staging {
 
 impl Staging {
     fn begin(out_dir: &Path) -> Result<Staging, TrackError> {
-        let io = |action: &'static str, path: &Path| {
-            let path = path.to_path_buf();
-            move |source| DatasetError::Io {
-                action,
-                source,
-                path,
-            }
-        };
+        let io = bronchosim::dataset::io_err;
         let created_out = !out_dir.exists();
         fs::create_dir_all(out_dir).map_err(io("create folder", out_dir))?;
         let dir = out_dir.join(format!(".track.partial-{}", std::process::id()));

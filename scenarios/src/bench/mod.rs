@@ -457,14 +457,7 @@ pub fn merge(shards: &[PathBuf], out_dir: &Path) -> Result<BenchSummary, BenchEr
 }
 
 fn copy_tree(from: &Path, to: &Path) -> Result<(), BenchError> {
-    let io = |action: &'static str, path: &Path| {
-        let path = path.to_path_buf();
-        move |source| DatasetError::Io {
-            action,
-            source,
-            path,
-        }
-    };
+    let io = bronchosim::dataset::io_err;
     fs::create_dir_all(to).map_err(io("create folder", to))?;
     for entry in fs::read_dir(from).map_err(io("read folder", from))? {
         let entry = entry.map_err(io("read folder", from))?;

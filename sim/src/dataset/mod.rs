@@ -79,7 +79,9 @@ pub enum DatasetError {
     },
 }
 
-fn io_err<'a>(
+/// The `map_err` closure for an I/O failure of `action` on `path` (as in
+/// `fs::create_dir_all(p).map_err(io_err("create folder", p))`).
+pub fn io_err<'a>(
     action: &'static str,
     path: &'a Path,
 ) -> impl FnOnce(std::io::Error) -> DatasetError + 'a {
