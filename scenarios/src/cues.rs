@@ -14,8 +14,8 @@ use std::path::{Path, PathBuf};
 
 use bronchosim::anatomy::AirwayTree;
 use bronchosim_tracker::cues::{
-    CombinedCues, CueParamError, CueSource, DepthNoiseParams, LandmarkNoiseParams, OnnxDepthParams,
-    OnnxLandmarkParams, PerturbedCueParams, PerturbedCues, RgbFrame,
+    CombinedCues, CueParamError, CueSource, DepthNoiseParams, DepthOutput, LandmarkNoiseParams,
+    OnnxDepthParams, OnnxLandmarkParams, PerturbedCueParams, PerturbedCues, RgbFrame,
 };
 use serde::{Deserialize, Serialize};
 
@@ -57,6 +57,18 @@ pub const BUNDLED_MODELS: [BundledModel; 2] = [
         )),
     },
 ];
+
+/// What a depth model outputs when the command line does not say: `depth` for the bundled
+/// `depth-inverse-square` (which gives relative depth), `disparity` for any other model (what
+/// Depth-Anything-style networks give).
+pub fn default_depth_output(model: &Path) -> DepthOutput {
+    let bundled_depth = format!("{BUNDLED_PREFIX}{}", BUNDLED_MODELS[0].name);
+    if model == Path::new(&bundled_depth) {
+        DepthOutput::Depth
+    } else {
+        DepthOutput::Disparity
+    }
+}
 
 /// The `[cues]` section: perturbed-truth cue models, and optionally ONNX networks in their
 /// place (see the module docs).
@@ -420,6 +432,18 @@ duration_s = 4.0
     fn field_of(extra: &str) -> (String, String) {
         let err = parse(extra).expect_err("refused");
         (err.field().unwrap_or_default().to_owned(), err.to_string())
+    }
+
+    #[test]
+    fn the_bundled_depth_model_defaults_to_depth_any_other_to_disparity() {
+        assert_eq!(
+            default_depth_output(Path::new("bundled:depth-inverse-square")),
+            DepthOutput::Depth
+        );
+        assert_eq!(
+            default_depth_output(Path::new("models/endoomni.onnx")),
+            DepthOutput::Disparity
+        );
     }
 
     #[test]

@@ -73,7 +73,7 @@ enum Command {
     /// detected and projected landmarks), to see whether the tracker locks on.
     ///
     /// Example: bronchosim track --airway out/p7 --frames out/p7/rgb --camera out/p7/camera.json
-    /// --init "0 -2 60 1 0 0 0" --depth-model bundled:depth-inverse-square --depth-output depth
+    /// --init "0 -2 60 1 0 0 0" --depth-model bundled:depth-inverse-square
     /// --out out/track
     Track(commands::track::TrackArgs),
     /// List the bundled scenario library, or check a scenario file.

@@ -1,7 +1,8 @@
 //! `bronchosim run`: one scenario closed loop — fly, render, make cues, track, score.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
+use bronchosim_scenarios::cues::default_depth_output;
 use bronchosim_scenarios::run::{RunOptions, RunProgress, run as run_closed_loop};
 use bronchosim_tracker::cues::{DepthOutput, OnnxDepthParams, OnnxLandmarkParams};
 use clap::Args;
@@ -37,9 +38,10 @@ pub struct RunArgs {
     #[arg(long, value_name = "FILE")]
     pub depth_model: Option<String>,
     /// What `--depth-model` outputs when the scenario has no `[cues.onnx_depth]`: `depth`
-    /// (relative depth) or `disparity` (Depth-Anything-style inverse depth).
-    #[arg(long, value_name = "KIND", default_value = "disparity", value_parser = ["depth", "disparity"])]
-    pub depth_output: String,
+    /// (relative depth) or `disparity` (Depth-Anything-style inverse depth). Default: `depth`
+    /// for `bundled:depth-inverse-square`, `disparity` for a model file.
+    #[arg(long, value_name = "KIND", value_parser = ["depth", "disparity"])]
+    pub depth_output: Option<String>,
     /// Landmarks from this ONNX model on clips of frames instead of the scenario's landmark
     /// cue (needs `--landmark-names`).
     #[arg(long, value_name = "FILE", requires = "landmark_names")]
@@ -65,10 +67,10 @@ fn cli_path(p: &str) -> PathBuf {
 pub fn run(args: &RunArgs) -> CliResult {
     let (mut scenario, scenario_dir) = scenario_arg::resolve(args.scenario.as_deref())?;
     if let Some(model) = &args.depth_model {
-        let output = if args.depth_output == "depth" {
-            DepthOutput::Depth
-        } else {
-            DepthOutput::Disparity
+        let output = match args.depth_output.as_deref() {
+            Some("depth") => DepthOutput::Depth,
+            Some(_) => DepthOutput::Disparity,
+            None => default_depth_output(Path::new(model)),
         };
         let params = scenario
             .cues

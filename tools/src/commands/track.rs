@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 
+use bronchosim_scenarios::cues::default_depth_output;
 use bronchosim_scenarios::track::{Recording, TrackInputs, TrackProgress};
 use bronchosim_tracker::cues::{CueSource, DepthOutput, OnnxDepthParams, OnnxLandmarkParams};
 use clap::{Args, ValueEnum};
@@ -41,9 +42,11 @@ pub struct TrackArgs {
     #[arg(long, value_name = "WxH", default_value = "378x378", value_parser = parse_size)]
     pub depth_input: (u32, u32),
     /// What the depth network outputs: `disparity` (affine in 1/depth, as Depth-Anything-style
-    /// models) or `depth` (affine in depth).
-    #[arg(long, value_enum, default_value_t = DepthOutputArg::Disparity)]
-    pub depth_output: DepthOutputArg,
+    /// models) or `depth` (affine in depth). Default: `depth` for `bundled:depth-inverse-square`,
+    /// `disparity` for a model file. The wrong kind anti-correlates cue and render, and every
+    /// frame fails.
+    #[arg(long, value_enum)]
+    pub depth_output: Option<DepthOutputArg>,
     /// Landmark network, ONNX: one input, a clip f32 [1, T, 3, H, W] of the last T frames (or
     /// [1, 3, H, W] with --landmark-clip-len 1), one output [1, N, 3] or [N, 3]: per branch a
     /// visibility in [0, 1] and u, v in [0, 1] of the frame. Needs --landmark-names.
@@ -169,6 +172,13 @@ pub fn run(args: &TrackArgs) -> CliResult {
         summary.total_ms_per_frame.median,
         summary.evaluations_per_frame.median,
     );
+    if 2 * summary.failed_frames > summary.frames && summary.cue_errors < summary.failed_frames {
+        eprintln!(
+            "warning: most frames failed (cost above tau). Check --init (the pose of the first \
+             frame) and --depth-output (`depth` or `disparity`: the wrong one turns the depth \
+             term against the truth)"
+        );
+    }
     println!("  -> {}", summary.out_dir.display());
     Ok(())
 }
@@ -180,8 +190,9 @@ fn cue_source(args: &TrackArgs, recording: &Recording) -> CliResult<Box<dyn CueS
     let mut depth = OnnxDepthParams::new(&args.depth_model);
     (depth.input_width, depth.input_height) = args.depth_input;
     depth.output = match args.depth_output {
-        DepthOutputArg::Disparity => DepthOutput::Disparity,
-        DepthOutputArg::Depth => DepthOutput::Depth,
+        Some(DepthOutputArg::Disparity) => DepthOutput::Disparity,
+        Some(DepthOutputArg::Depth) => DepthOutput::Depth,
+        None => default_depth_output(&args.depth_model),
     };
     let landmarks = match (&args.landmark_model, &args.landmark_names) {
         (Some(model), Some(names)) => {
