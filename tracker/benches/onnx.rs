@@ -2,9 +2,12 @@
 //! run by tract included.
 //!
 //! - `onnx_depth_256_to_378`: the depth fixture `tools/onnx_fixtures/depth_inverse_square.onnx`
-//!   on a 256×256 rendered frame (the default bronchoscope looking down a closed cylinder, the
-//!   default appearance): resize to 378×378, normalise, run, resize the 189×189 output back to
-//!   256×256;
+//!   on a 256×256 rendered frame of the adult airway (`grow(adult, 1)`, default mesh, texture and
+//!   appearance; the default bronchoscope in the trachea looking at the carina): resize to
+//!   378×378, normalise, run, resize the 189×189 output back to 256×256;
+//! - `onnx_depth_256_to_378_cylinder`: the same on the default bronchoscope looking down a
+//!   closed, flat-textured cylinder — a frame whose dim far wall sends most pixels through the
+//!   slow path of libm's `powf` in the fixture's sRGB decoding, kept as the worst case;
 //! - `onnx_landmarks_clip16_224`: the landmark fixture `landmarks_clip.onnx` on a 16-frame clip
 //!   of 256×256 frames resized to 224×224, in steady state (each call brings one new frame;
 //!   the other 15 are reused from the source's cache).
@@ -14,10 +17,12 @@
 use std::hint::black_box;
 use std::path::PathBuf;
 
+use bronchosim::anatomy::{TreeParams, grow};
 use bronchosim::camera::Camera;
+use bronchosim::mesh::{MeshParams, build};
 use bronchosim::pose::Pose;
 use bronchosim::raycast::shapes::closed_cylinder;
-use bronchosim::render::{Appearance, Channels, CpuRenderer, MucosaTexture, Scene};
+use bronchosim::render::{Appearance, Channels, CpuRenderer, MucosaTexture, Scene, TextureParams};
 use bronchosim_tracker::cues::onnx::{OnnxDepthCue, OnnxLandmarkCue};
 use bronchosim_tracker::cues::{
     CueInput, CueSource, DepthOutput, OnnxDepthParams, OnnxLandmarkParams, RgbFrame,
@@ -32,24 +37,44 @@ fn fixture(name: &str) -> PathBuf {
 }
 
 /// A 256×256 RGB frame of the default bronchoscope inside a closed cylinder.
-fn rgb_frame() -> Vec<u8> {
-    let camera = Camera::default_bronchoscope();
+fn cylinder_frame() -> Vec<u8> {
     let scene = Scene::new(
         closed_cylinder(8.0, 120.0, 128, 60, 0),
         Appearance::default(),
         MucosaTexture::flat(),
     )
     .expect("valid scene");
-    let renderer = CpuRenderer::new(&camera).expect("valid camera");
     let pose = Pose::looking(
         Vec3::new(0.0, 0.0, 10.0),
         Vec3::new(0.05, 0.03, 1.0),
         Vec3::Y,
     )
     .expect("valid pose");
+    rgb_frame(&scene, &pose)
+}
+
+/// A 256×256 RGB frame of the adult airway from 40 % down the trachea, looking at the carina.
+fn airway_frame() -> Vec<u8> {
+    let tree = grow(&TreeParams::adult(), 1).expect("the adult preset grows");
+    let mesh = build(&tree, &MeshParams::default()).expect("the adult airway meshes");
+    let texture = MucosaTexture::bake(1, &TextureParams::default()).expect("the texture bakes");
+    let scene = Scene::new(mesh, Appearance::default(), texture)
+        .expect("valid scene")
+        .with_cartilage_from_tree(&tree);
+    let trachea = tree.root().expect("a trachea");
+    let (Some(&top), Some(&carina)) = (trachea.points_mm.first(), trachea.points_mm.last()) else {
+        panic!("the trachea has a centerline");
+    };
+    let pose = Pose::looking(top.lerp(carina, 0.4), carina - top, Vec3::Y).expect("valid pose");
+    rgb_frame(&scene, &pose)
+}
+
+fn rgb_frame(scene: &Scene, pose: &Pose) -> Vec<u8> {
+    let camera = Camera::default_bronchoscope();
+    let renderer = CpuRenderer::new(&camera).expect("valid camera");
     let frame = renderer.render(
-        &scene,
-        &pose,
+        scene,
+        pose,
         Channels {
             rgb: true,
             ..Channels::DEPTH
@@ -60,29 +85,41 @@ fn rgb_frame() -> Vec<u8> {
 }
 
 fn bench_onnx(c: &mut Criterion) {
-    let pixels = rgb_frame();
-    let view = RgbFrame {
-        width: 256,
-        height: 256,
-        pixels: &pixels,
-    };
     let mut depth = OnnxDepthCue::load(&OnnxDepthParams {
         output: DepthOutput::Depth,
         ..OnnxDepthParams::new(fixture("depth_inverse_square.onnx"))
     })
     .expect("the depth fixture loads");
-    let clip = [view];
-    c.bench_function("onnx_depth_256_to_378", |b| {
-        b.iter(|| {
-            let input = CueInput {
-                index: 0,
-                t_s: 0.0,
-                clip: &clip,
-                truth: None,
-            };
-            black_box(depth.cues(&input).expect("cues"))
-        })
-    });
+    let airway = airway_frame();
+    let cylinder = cylinder_frame();
+    for (name, pixels) in [
+        ("onnx_depth_256_to_378", &airway),
+        ("onnx_depth_256_to_378_cylinder", &cylinder),
+    ] {
+        let clip = [RgbFrame {
+            width: 256,
+            height: 256,
+            pixels,
+        }];
+        c.bench_function(name, |b| {
+            b.iter(|| {
+                let input = CueInput {
+                    index: 0,
+                    t_s: 0.0,
+                    clip: &clip,
+                    truth: None,
+                };
+                black_box(depth.cues(&input).expect("cues"))
+            })
+        });
+    }
+
+    let pixels = airway;
+    let view = RgbFrame {
+        width: 256,
+        height: 256,
+        pixels: &pixels,
+    };
 
     let mut landmarks = OnnxLandmarkCue::load(&OnnxLandmarkParams::new(
         fixture("landmarks_clip.onnx"),
