@@ -35,6 +35,9 @@ pub struct BundledModel {
     pub onnx: &'static [u8],
     /// The names sidecar of a landmark model (JSON), if it is one.
     pub names: Option<&'static str>,
+    /// What a depth model outputs (the command line's default for it); `None` for a landmark
+    /// model.
+    pub depth_output: Option<DepthOutput>,
 }
 
 /// The bundled models: `bundled:depth-inverse-square` (relative depth from the inverse-square
@@ -47,6 +50,7 @@ pub const BUNDLED_MODELS: [BundledModel; 2] = [
         file: "tools/onnx_fixtures/depth_inverse_square.onnx",
         onnx: include_bytes!("../../tools/onnx_fixtures/depth_inverse_square.onnx"),
         names: None,
+        depth_output: Some(DepthOutput::Depth),
     },
     BundledModel {
         name: "landmarks-clip",
@@ -55,19 +59,20 @@ pub const BUNDLED_MODELS: [BundledModel; 2] = [
         names: Some(include_str!(
             "../../tools/onnx_fixtures/landmarks_clip.names.json"
         )),
+        depth_output: None,
     },
 ];
 
-/// What a depth model outputs when the command line does not say: `depth` for the bundled
-/// `depth-inverse-square` (which gives relative depth), `disparity` for any other model (what
+/// What a depth model outputs when the command line does not say: a bundled model's own kind
+/// (`depth` for `depth-inverse-square`), `disparity` for a model file (what
 /// Depth-Anything-style networks give).
 pub fn default_depth_output(model: &Path) -> DepthOutput {
-    let bundled_depth = format!("{BUNDLED_PREFIX}{}", BUNDLED_MODELS[0].name);
-    if model == Path::new(&bundled_depth) {
-        DepthOutput::Depth
-    } else {
-        DepthOutput::Disparity
-    }
+    model
+        .to_str()
+        .and_then(|p| p.strip_prefix(BUNDLED_PREFIX))
+        .and_then(|name| BUNDLED_MODELS.iter().find(|m| m.name == name))
+        .and_then(|m| m.depth_output)
+        .unwrap_or(DepthOutput::Disparity)
 }
 
 /// The `[cues]` section: perturbed-truth cue models, and optionally ONNX networks in their
@@ -440,10 +445,17 @@ duration_s = 4.0
             default_depth_output(Path::new("bundled:depth-inverse-square")),
             DepthOutput::Depth
         );
-        assert_eq!(
-            default_depth_output(Path::new("models/endoomni.onnx")),
-            DepthOutput::Disparity
-        );
+        for other in [
+            "models/endoomni.onnx",
+            "bundled:landmarks-clip",
+            "bundled:nothing",
+        ] {
+            assert_eq!(
+                default_depth_output(Path::new(other)),
+                DepthOutput::Disparity,
+                "{other}"
+            );
+        }
     }
 
     #[test]

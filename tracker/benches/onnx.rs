@@ -6,8 +6,8 @@
 //!   appearance; the default bronchoscope in the trachea looking at the carina): resize to
 //!   378×378, normalise, run, resize the 189×189 output back to 256×256;
 //! - `onnx_depth_256_to_378_cylinder`: the same on the default bronchoscope looking down a
-//!   closed, flat-textured cylinder — a frame whose dim far wall sends most pixels through the
-//!   slow path of libm's `powf` in the fixture's sRGB decoding, kept as the worst case;
+//!   closed, flat-textured cylinder (this bench's earlier frame, kept so that figures taken
+//!   before and after the change compare);
 //! - `onnx_landmarks_clip16_224`: the landmark fixture `landmarks_clip.onnx` on a 16-frame clip
 //!   of 256×256 frames resized to 224×224, in steady state (each call brings one new frame;
 //!   the other 15 are reused from the source's cache).
@@ -114,11 +114,10 @@ fn bench_onnx(c: &mut Criterion) {
         });
     }
 
-    let pixels = airway;
     let view = RgbFrame {
         width: 256,
         height: 256,
-        pixels: &pixels,
+        pixels: &airway,
     };
 
     let mut landmarks = OnnxLandmarkCue::load(&OnnxLandmarkParams::new(
