@@ -124,9 +124,16 @@ fn ab(scene: &Scene, poses: &[Pose], side: u32) -> [f64; AB_MODES.len()] {
     };
     // Enough frames per round that a round lasts ≫ the 10 ms tick of small frames.
     let repeats = (65_536 / (w * h)).max(1);
+    // `RENDER_AB_MODE=<k>` runs only mode `k` of [`AB_MODES`] (for a profile of one traversal).
+    let only: Option<usize> = std::env::var("RENDER_AB_MODE")
+        .ok()
+        .and_then(|v| v.parse().ok());
     let mut cpu = [0f64; AB_MODES.len()];
     for round in 0..3 {
         for (b, slot) in cpu.iter_mut().enumerate() {
+            if only.is_some_and(|k| k != b) {
+                continue;
+            }
             let t0 = thread_cpu_s();
             for _ in 0..repeats {
                 for pose in poses {
@@ -139,7 +146,10 @@ fn ab(scene: &Scene, poses: &[Pose], side: u32) -> [f64; AB_MODES.len()] {
         }
     }
     let frames = (2 * repeats * poses.len()) as f64;
-    for (slot, name) in cpu.iter_mut().zip(AB_MODES) {
+    for (b, (slot, name)) in cpu.iter_mut().zip(AB_MODES).enumerate() {
+        if only.is_some_and(|k| k != b) {
+            continue;
+        }
         *slot *= 1e3 / frames;
         eprintln!("A/B one thread {side}x{side}: {name}: {slot:.3} ms CPU per frame");
     }

@@ -451,3 +451,50 @@ fn wide_equals_binary_on_a_grown_airway() {
     let (mesh, bvh) = grown_mesh();
     assert_wide_equals_binary(mesh, bvh, "test.raycast.wide.grown", 4000);
 }
+
+#[test]
+fn vector_node_test_equals_the_scalar_one() {
+    use super::wide::{RayLanes, enter4, entered, slab4};
+    use ::wide::f32x4;
+    // Every node of a grown airway's wide tree against random rays, some with zero direction
+    // components (the 0·∞ NaN of a slab boundary) and empty slots: the explicit-vector test
+    // (`enter4`, the single-ray traversals) must give the scalar test's mask and entries.
+    let (_, bvh) = grown_mesh();
+    let mut rng = seed::stream(1, "test.raycast.enter4", 0);
+    let nodes = &bvh.wide.nodes;
+    for k in 0..20_000 {
+        let node = &nodes[rng.random_range(0..nodes.len())];
+        let mut dir = random_unit(&mut rng);
+        if k % 3 == 0 {
+            dir[(k / 3) % 3] = 0.0;
+        }
+        let lo = node.lo.map(|axis| axis[0]);
+        let origin = if k % 2 == 0 {
+            // On a slab plane of the first child, where 0·∞ arises.
+            Vec3::from_array(lo)
+        } else {
+            Vec3::from_array(lo) + random_unit(&mut rng) * rng.random_range(0.0..30.0)
+        };
+        let inv_dir = dir.recip().to_array();
+        let (t_min, t_max) = (rng.random_range(0.0..2.0), rng.random_range(2.0..200.0));
+        let (near, far) = slab4(node, origin.to_array(), inv_dir, t_min, t_max);
+        let mask = entered(node, &near, &far);
+        let lanes = RayLanes::new(origin.to_array(), inv_dir);
+        let (near4, mask4) = enter4(node, &lanes, f32x4::splat(t_min), t_max);
+        assert_eq!(mask4, mask, "ray {k}: masks differ");
+        let near4 = near4.to_array();
+        for i in 0..4 {
+            if mask & (1 << i) != 0 {
+                assert_eq!(near4[i].to_bits(), near[i].to_bits(), "ray {k}, lane {i}");
+            }
+        }
+    }
+}
+
+#[test]
+fn wide_stack_is_sized_by_the_tree() {
+    let (_, bvh) = grown_mesh();
+    // An airway's wide tree is far shallower than `MAX_DEPTH`: its rays use the small stack.
+    assert!(bvh.wide.levels >= 2 && bvh.wide.levels <= bvh.depth + 1);
+    assert!(bvh.wide.stack_need() <= 64, "levels {}", bvh.wide.levels);
+}

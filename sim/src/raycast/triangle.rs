@@ -75,7 +75,7 @@ impl WatertightRay {
     /// closed upper end lets closest-hit searches break exact ties by triangle index).
     /// Edges and vertices shared by two triangles are never missed by both (the test is
     /// watertight); a ray exactly through a shared edge may report both.
-    #[inline]
+    #[inline(always)]
     pub fn intersect(
         &self,
         a: Vec3,

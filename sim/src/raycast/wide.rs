@@ -8,6 +8,8 @@
 //! leaves, so the triangles stay in [`super::Bvh::triangles`] order and no triangle is stored
 //! twice. The binary tree stays the source of truth (and what the GPU uploads).
 
+use wide::f32x4;
+
 use super::{BvhNode, GAMMA3, MAX_DEPTH};
 
 /// Children per node.
@@ -49,6 +51,8 @@ impl WideNode {
 pub(crate) struct WideBvh {
     /// Nodes; node 0 is the root.
     pub nodes: Vec<WideNode>,
+    /// Wide nodes on the longest root-to-leaf path (1 for a lone root).
+    pub levels: u32,
 }
 
 /// Lane-wise `a < b ? a : b`: one `minps` (a NaN in `a` yields `b`).
@@ -131,21 +135,97 @@ pub(crate) fn box_distance_squared4(node: &WideNode, p: [f32; 3]) -> [f32; WIDTH
     })
 }
 
+/// A ray's origin and inverse direction splatted across the four lanes, for [`enter4`].
+#[derive(Clone, Copy)]
+pub(crate) struct RayLanes {
+    origin: [f32x4; 3],
+    inv_dir: [f32x4; 3],
+}
+
+impl RayLanes {
+    #[inline(always)]
+    pub fn new(origin: [f32; 3], inv_dir: [f32; 3]) -> RayLanes {
+        RayLanes {
+            origin: origin.map(f32x4::splat),
+            inv_dir: inv_dir.map(f32x4::splat),
+        }
+    }
+}
+
+/// Lane-wise `a < b ? a : b`, SSE `minps` semantics (a NaN in either yields `b`) on every target.
+#[inline(always)]
+fn min4(a: f32x4, b: f32x4) -> f32x4 {
+    #[cfg(target_feature = "sse")]
+    {
+        a.fast_min(b)
+    }
+    #[cfg(not(target_feature = "sse"))]
+    {
+        a.simd_lt(b).blend(a, b)
+    }
+}
+
+/// Lane-wise `a > b ? a : b`, SSE `maxps` semantics (a NaN in either yields `b`) on every target.
+#[inline(always)]
+fn max4(a: f32x4, b: f32x4) -> f32x4 {
+    #[cfg(target_feature = "sse")]
+    {
+        a.fast_max(b)
+    }
+    #[cfg(not(target_feature = "sse"))]
+    {
+        a.simd_gt(b).blend(a, b)
+    }
+}
+
+/// [`slab4`] and [`entered`] in explicit vector form, the inner step of the single-ray
+/// traversals: the entry parameters of the four child boxes and the mask of those entered
+/// within `[t_min, t_max]`. Bit for bit the same arithmetic as [`slab4`] (the same products,
+/// the same min/max chains with the clip values last), so the two agree on every lane; the mask
+/// comes from one compare and `movmskps` rather than four scalar compares.
+#[inline(always)]
+pub(crate) fn enter4(node: &WideNode, ray: &RayLanes, t_min: f32x4, t_max: f32) -> (f32x4, u32) {
+    let widen = f32x4::splat(1.0 + 2.0 * GAMMA3);
+    let lo_x = f32x4::from_array(node.lo[0]);
+    let hi_x = f32x4::from_array(node.hi[0]);
+    let lx = (lo_x - ray.origin[0]) * ray.inv_dir[0];
+    let hx = (hi_x - ray.origin[0]) * ray.inv_dir[0];
+    let ly = (f32x4::from_array(node.lo[1]) - ray.origin[1]) * ray.inv_dir[1];
+    let hy = (f32x4::from_array(node.hi[1]) - ray.origin[1]) * ray.inv_dir[1];
+    let lz = (f32x4::from_array(node.lo[2]) - ray.origin[2]) * ray.inv_dir[2];
+    let hz = (f32x4::from_array(node.hi[2]) - ray.origin[2]) * ray.inv_dir[2];
+    let near = max4(max4(max4(min4(lx, hx), min4(ly, hy)), min4(lz, hz)), t_min);
+    let far = min4(
+        min4(min4(max4(lx, hx), max4(ly, hy)), max4(lz, hz)),
+        f32x4::splat(t_max),
+    ) * widen;
+    // Real boxes have `lo <= hi`; unused slots are inverted.
+    let mask = near.simd_le(far) & lo_x.simd_le(hi_x);
+    (near, mask.to_bitmask())
+}
+
 impl WideBvh {
+    /// Entries a single-ray traversal stack can hold at most: each wide level pushes at most
+    /// `WIDTH − 1` siblings.
+    pub fn stack_need(&self) -> usize {
+        (WIDTH - 1) * self.levels as usize + 1
+    }
+
     /// Collapses a binary tree (root at `nodes[0]`, siblings adjacent): each wide node takes its
     /// binary node's two children and repeatedly opens the internal child of largest surface
     /// area until it has four children or only leaves. Deterministic.
     pub fn collapse(binary: &[BvhNode]) -> WideBvh {
         let mut nodes = Vec::with_capacity(binary.len() / 2 + 1);
         let root = &binary[0];
-        if root.is_leaf() {
+        let levels = if root.is_leaf() {
             let mut node = WideNode::EMPTY;
             set_slot(&mut node, 0, root, root.left_or_first, root.count);
             nodes.push(node);
+            1
         } else {
-            collapse_into(binary, 0, &mut nodes);
-        }
-        WideBvh { nodes }
+            collapse_into(binary, 0, &mut nodes).1
+        };
+        WideBvh { nodes, levels }
     }
 }
 
@@ -168,8 +248,8 @@ fn set_slot(node: &mut WideNode, i: usize, b: &BvhNode, child: u32, count: u32) 
 }
 
 /// Appends the wide node for internal binary node `b` and (depth-first) its subtrees; returns
-/// its index.
-fn collapse_into(binary: &[BvhNode], b: usize, out: &mut Vec<WideNode>) -> u32 {
+/// its index and the wide levels of its subtree (itself included).
+fn collapse_into(binary: &[BvhNode], b: usize, out: &mut Vec<WideNode>) -> (u32, u32) {
     let index = out.len();
     out.push(WideNode::EMPTY);
     let first = binary[b].left_or_first as usize;
@@ -194,14 +274,16 @@ fn collapse_into(binary: &[BvhNode], b: usize, out: &mut Vec<WideNode>) -> u32 {
         kids[j + 1] = l + 1;
         n += 1;
     }
+    let mut levels = 1;
     for (i, &k) in kids[..n].iter().enumerate() {
         let node = &binary[k];
         if node.is_leaf() {
             set_slot(&mut out[index], i, node, node.left_or_first, node.count);
         } else {
-            let child = collapse_into(binary, k, out);
+            let (child, below) = collapse_into(binary, k, out);
+            levels = levels.max(below + 1);
             set_slot(&mut out[index], i, node, child, 0);
         }
     }
-    index as u32
+    (index as u32, levels)
 }

@@ -5,7 +5,11 @@
 
 use glam::Vec3;
 
-use super::wide::{WIDE_STACK, WIDTH, WideNode, box_distance_squared4, entered, slab4};
+use wide::f32x4;
+
+use super::wide::{
+    RayLanes, WIDE_STACK, WIDTH, WideNode, box_distance_squared4, enter4, entered, slab4,
+};
 use super::{Bvh, Hit, PACKET_SIZE, PreparedRay, corners};
 
 /// The lanes of `mask`, sorted by `key` ascending (stable: lower lanes first on ties); returns
@@ -36,16 +40,54 @@ fn sorted_lanes(mask: u32, key: impl Fn(usize) -> (u32, f32)) -> ([usize; WIDTH]
     (lanes, n)
 }
 
+/// Stack entries of the single-ray traversals that fit on the call stack; deeper trees (not
+/// seen on airway meshes, whose wide trees are ≈ 12 levels) take a heap stack.
+const SMALL_STACK: usize = 64;
+
+/// A child waiting on the single-ray stack: node index or first triangle, triangle count (0 for
+/// a node) and the ray's entry parameter into its box.
+#[derive(Clone, Copy)]
+struct Pending {
+    child: u32,
+    count: u32,
+    t_enter: f32,
+}
+
+impl Pending {
+    const ZERO: Pending = Pending {
+        child: 0,
+        count: 0,
+        t_enter: 0.0,
+    };
+}
+
 impl Bvh {
     /// Closest hit of a prepared ray with `t_min < t ≤ t_max` on the wide tree.
     pub(super) fn intersect_wide(&self, ray: &PreparedRay, t_min: f32, t_max: f32) -> Option<Hit> {
+        // A fixed array keeps the common case allocation-free; sizing it by the tree rather
+        // than by `MAX_DEPTH` keeps its initialisation (a memset per ray) small.
+        if self.wide.stack_need() <= SMALL_STACK {
+            let mut stack = [Pending::ZERO; SMALL_STACK];
+            self.intersect_wide_with(ray, t_min, t_max, &mut stack)
+        } else {
+            let mut stack = vec![Pending::ZERO; self.wide.stack_need()];
+            self.intersect_wide_with(ray, t_min, t_max, &mut stack)
+        }
+    }
+
+    #[inline(always)]
+    fn intersect_wide_with(
+        &self,
+        ray: &PreparedRay,
+        t_min: f32,
+        t_max: f32,
+        stack: &mut [Pending],
+    ) -> Option<Hit> {
         let nodes = &self.wide.nodes;
-        let origin = ray.origin.to_array();
-        let inv_dir = ray.inv_dir.to_array();
+        let lanes = RayLanes::new(ray.origin.to_array(), ray.inv_dir.to_array());
+        let t_min4 = f32x4::splat(t_min);
         let mut best_t = t_max;
         let mut best: Option<(u32, f32, f32)> = None;
-        // Stack entries: child (node or first triangle), triangle count (0 = node), entry `t`.
-        let mut stack = [(0u32, 0u32, 0f32); WIDE_STACK];
         let mut sp = 0usize;
         let (mut child, mut count) = (0u32, 0u32);
         loop {
@@ -62,17 +104,43 @@ impl Bvh {
                 }
             } else {
                 let node: &WideNode = &nodes[child as usize];
-                let (near, far) = slab4(node, origin, inv_dir, t_min, best_t);
-                let mask = entered(node, &near, &far);
+                let (near4, mask) = enter4(node, &lanes, t_min4, best_t);
                 if mask != 0 {
-                    let (lanes, n) = sorted_lanes(mask, |i| (0, near[i]));
+                    let near = near4.to_array();
+                    let i = mask.trailing_zeros() as usize;
+                    let rest = mask & (mask - 1);
+                    if rest == 0 {
+                        child = node.child[i];
+                        count = node.count[i];
+                        continue;
+                    }
+                    let j = rest.trailing_zeros() as usize;
+                    if rest & (rest - 1) == 0 {
+                        // Two children, the common case in a tube: the nearer first, the other
+                        // waits with its entry.
+                        let (go, wait) = if near[j] < near[i] { (j, i) } else { (i, j) };
+                        stack[sp] = Pending {
+                            child: node.child[wait],
+                            count: node.count[wait],
+                            t_enter: near[wait],
+                        };
+                        sp += 1;
+                        child = node.child[go];
+                        count = node.count[go];
+                        continue;
+                    }
+                    let (order, n) = sorted_lanes(mask, |k| (0, near[k]));
                     // Nearest first; the others wait, farthest deepest, with their entries.
-                    for &i in lanes[1..n].iter().rev() {
-                        stack[sp] = (node.child[i], node.count[i], near[i]);
+                    for &k in order[1..n].iter().rev() {
+                        stack[sp] = Pending {
+                            child: node.child[k],
+                            count: node.count[k],
+                            t_enter: near[k],
+                        };
                         sp += 1;
                     }
-                    child = node.child[lanes[0]];
-                    count = node.count[lanes[0]];
+                    child = node.child[order[0]];
+                    count = node.count[order[0]];
                     continue;
                 }
             }
@@ -87,10 +155,10 @@ impl Bvh {
                     });
                 }
                 sp -= 1;
-                let (c, n, t_enter) = stack[sp];
-                if t_enter <= best_t {
-                    child = c;
-                    count = n;
+                let next = stack[sp];
+                if next.t_enter <= best_t {
+                    child = next.child;
+                    count = next.count;
                     break;
                 }
             }
@@ -267,12 +335,30 @@ impl Bvh {
         ray: &PreparedRay,
         t_min: f32,
         t_max: f32,
+        visit: impl FnMut(f32) -> bool,
+    ) -> bool {
+        if self.wide.stack_need() <= SMALL_STACK {
+            let mut stack = [(0u32, 0u32); SMALL_STACK];
+            self.any_hit_with(ray, t_min, t_max, visit, &mut stack)
+        } else {
+            let mut stack = vec![(0u32, 0u32); self.wide.stack_need()];
+            self.any_hit_with(ray, t_min, t_max, visit, &mut stack)
+        }
+    }
+
+    #[inline(always)]
+    fn any_hit_with(
+        &self,
+        ray: &PreparedRay,
+        t_min: f32,
+        t_max: f32,
         mut visit: impl FnMut(f32) -> bool,
+        stack: &mut [(u32, u32)],
     ) -> bool {
         let nodes = &self.wide.nodes;
-        let origin = ray.origin.to_array();
-        let inv_dir = ray.inv_dir.to_array();
-        let mut stack = [(0u32, 0u32); WIDE_STACK];
+        let lanes = RayLanes::new(ray.origin.to_array(), ray.inv_dir.to_array());
+        let t_min4 = f32x4::splat(t_min);
+        stack[0] = (0, 0);
         let mut sp = 1usize;
         while sp > 0 {
             sp -= 1;
@@ -290,8 +376,7 @@ impl Bvh {
                 continue;
             }
             let node = &nodes[child as usize];
-            let (near, far) = slab4(node, origin, inv_dir, t_min, t_max);
-            let mut mask = entered(node, &near, &far);
+            let (_, mut mask) = enter4(node, &lanes, t_min4, t_max);
             while mask != 0 {
                 let i = mask.trailing_zeros() as usize;
                 mask &= mask - 1;
