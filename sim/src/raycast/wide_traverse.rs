@@ -40,8 +40,9 @@ fn sorted_lanes(mask: u32, key: impl Fn(usize) -> (u32, f32)) -> ([usize; WIDTH]
     (lanes, n)
 }
 
-/// Stack entries of the single-ray traversals that fit on the call stack; deeper trees (not
-/// seen on airway meshes, whose wide trees are ≈ 12 levels) take a heap stack.
+/// Stack entries of the single-ray traversals that fit on the call stack (wide trees of up to 21
+/// levels); deeper trees take a heap stack. Airway trees are far shallower: the grown airway of
+/// `raycast::tests` collapses from 22 binary levels to 12 wide ones.
 const SMALL_STACK: usize = 64;
 
 /// A child waiting on the single-ray stack: node index or first triangle, triangle count (0 for
@@ -59,6 +60,16 @@ impl Pending {
         count: 0,
         t_enter: 0.0,
     };
+
+    /// Lane `lane` of `node`, entered at `t_enter`.
+    #[inline(always)]
+    fn lane(node: &WideNode, lane: usize, t_enter: f32) -> Pending {
+        Pending {
+            child: node.child[lane],
+            count: node.count[lane],
+            t_enter,
+        }
+    }
 }
 
 impl Bvh {
@@ -119,11 +130,7 @@ impl Bvh {
                         // Two children, the common case in a tube: the nearer first, the other
                         // waits with its entry.
                         let (go, wait) = if near[j] < near[i] { (j, i) } else { (i, j) };
-                        stack[sp] = Pending {
-                            child: node.child[wait],
-                            count: node.count[wait],
-                            t_enter: near[wait],
-                        };
+                        stack[sp] = Pending::lane(node, wait, near[wait]);
                         sp += 1;
                         child = node.child[go];
                         count = node.count[go];
@@ -132,11 +139,7 @@ impl Bvh {
                     let (order, n) = sorted_lanes(mask, |k| (0, near[k]));
                     // Nearest first; the others wait, farthest deepest, with their entries.
                     for &k in order[1..n].iter().rev() {
-                        stack[sp] = Pending {
-                            child: node.child[k],
-                            count: node.count[k],
-                            t_enter: near[k],
-                        };
+                        stack[sp] = Pending::lane(node, k, near[k]);
                         sp += 1;
                     }
                     child = node.child[order[0]];
