@@ -129,7 +129,7 @@ impl PatientWorld {
             }
         };
         let texture = MucosaTexture::bake(seed, &TextureParams::default())?;
-        let scene = Scene::new(airway.mesh().clone(), Appearance::default(), texture)?
+        let scene = Scene::of_airway(&airway, Appearance::default(), texture)?
             .with_cartilage_from_tree(airway.tree());
         let flight = flight::plan(&airway, &scenario.flight, camera.fps, seed)?;
         let schedule = ArtifactSchedule::new(&scenario.artifacts, flight.duration_s(), seed)?;

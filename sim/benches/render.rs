@@ -4,7 +4,9 @@
 //!   the 2-core dev machine, i.e. ≤ 3.33 ms);
 //! - `cpu_all_256`: every channel at 256×256;
 //! - `fast_path_32`: the tracker's [`DepthRenderer`] at 32×32 with branch ids, one core (target
-//!   ≤ 0.15 ms per call).
+//!   ≤ 0.15 ms per call);
+//! - `build/bvh_build`: [`Bvh::new`] over the scene's mesh (every airway load, simulated world
+//!   and tracker map pays it).
 //!
 //! The scene is the real adult airway (`anatomy::grow(TreeParams::adult(), 1)` meshed by
 //! `mesh::build` with default parameters, ≈ 0.33 M triangles), with the camera at eight points
@@ -25,6 +27,7 @@ use bronchosim::anatomy::{AirwayTree, TreeParams, grow};
 use bronchosim::camera::Camera;
 use bronchosim::mesh::{MeshParams, build};
 use bronchosim::pose::Pose;
+use bronchosim::raycast::Bvh;
 use bronchosim::render::{
     Appearance, Channels, CpuRenderer, DepthRenderer, Frame, MucosaTexture, Scene, TextureParams,
 };
@@ -176,6 +179,15 @@ fn bench_render(c: &mut Criterion) {
         scene.bvh.nodes.len(),
         scene.bvh.depth
     );
+
+    {
+        let mut group = c.benchmark_group("build");
+        group.sample_size(10);
+        group.bench_function("bvh_build", |b| {
+            b.iter(|| Bvh::new(black_box(&scene.mesh)).expect("the scene's mesh is valid"))
+        });
+        group.finish();
+    }
 
     let camera = Camera::default_bronchoscope();
     let renderer = CpuRenderer::new(&camera).expect("valid camera");

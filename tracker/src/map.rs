@@ -126,11 +126,7 @@ impl TrackerMap {
         if airway.mesh().triangles.is_empty() {
             return Err(TrackerError::EmptyMesh);
         }
-        let scene = Scene::new(
-            airway.mesh().clone(),
-            Appearance::default(),
-            MucosaTexture::flat(),
-        )?;
+        let scene = Scene::of_airway(airway, Appearance::default(), MucosaTexture::flat())?;
         let landmarks = LandmarkSet::new(tree);
         let landmark_by_name = landmarks
             .landmarks

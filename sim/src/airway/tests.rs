@@ -608,3 +608,23 @@ mod grown {
         }
     }
 }
+
+#[test]
+fn a_scene_of_the_airway_reuses_its_bvh_and_equals_a_fresh_one() {
+    use crate::render::{Appearance, MucosaTexture, Scene};
+    let airway = small_airway();
+    let shared = Scene::of_airway(&airway, Appearance::default(), MucosaTexture::flat())
+        .expect("a valid airway makes a valid scene");
+    let fresh = Scene::new(
+        airway.mesh().clone(),
+        Appearance::default(),
+        MucosaTexture::flat(),
+    )
+    .expect("valid");
+    assert_eq!(Some(&shared.bvh), airway.wall_bvh());
+    assert_eq!(shared.bvh, fresh.bvh);
+    assert_eq!(shared.mesh, fresh.mesh);
+    // Without a mesh there is nothing to reuse, and the scene refuses as `Scene::new` does.
+    let empty = Airway::new(small_tree(), TriMesh::default()).expect("valid");
+    assert!(Scene::of_airway(&empty, Appearance::default(), MucosaTexture::flat()).is_err());
+}

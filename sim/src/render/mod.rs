@@ -35,6 +35,7 @@ pub use cpu::{CpuRenderer, DepthRenderer};
 pub use shading::Appearance;
 pub use texture::{MucosaTexture, TextureParams};
 
+use crate::airway::Airway;
 use crate::anatomy::AirwayTree;
 use crate::camera::CameraError;
 use crate::mesh::TriMesh;
@@ -117,6 +118,32 @@ impl Scene {
         appearance: Appearance,
         texture: MucosaTexture,
     ) -> Result<Scene, RenderError> {
+        Scene::checked(mesh, None, appearance, texture)
+    }
+
+    /// A scene of `airway`'s mesh, like [`Scene::new`], that reuses the airway's wall BVH
+    /// instead of building the same tree again ([`Bvh::new`] is deterministic, so the scene is
+    /// the one `Scene::new(airway.mesh().clone(), ..)` gives; the build is most of its cost).
+    pub fn of_airway(
+        airway: &Airway,
+        appearance: Appearance,
+        texture: MucosaTexture,
+    ) -> Result<Scene, RenderError> {
+        Scene::checked(
+            airway.mesh().clone(),
+            airway.wall_bvh().cloned(),
+            appearance,
+            texture,
+        )
+    }
+
+    /// Checks the scene's parts; builds the BVH unless `bvh` (built from `mesh`) is given.
+    fn checked(
+        mesh: TriMesh,
+        bvh: Option<Bvh>,
+        appearance: Appearance,
+        texture: MucosaTexture,
+    ) -> Result<Scene, RenderError> {
         appearance.validate()?;
         let vertices = mesh.positions_mm.len();
         for (field, len) in [
@@ -157,7 +184,10 @@ impl Scene {
                 allowed: "along × around texels stored and a period > 0".into(),
             });
         }
-        let bvh = Bvh::new(&mesh)?;
+        let bvh = match bvh {
+            Some(bvh) => bvh,
+            None => Bvh::new(&mesh)?,
+        };
         Ok(Scene {
             mesh,
             bvh,

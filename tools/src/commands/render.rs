@@ -73,7 +73,7 @@ pub fn run(args: &RenderArgs) -> CliResult {
     camera.validate().bad_input()?;
     let airway = Airway::load(&args.airway).bad_input()?;
     let texture = MucosaTexture::bake(airway.tree().seed, &TextureParams::default()).failed()?;
-    let scene = Scene::new(airway.mesh().clone(), Appearance::default(), texture)
+    let scene = Scene::of_airway(&airway, Appearance::default(), texture)
         .failed()?
         .with_cartilage_from_tree(airway.tree());
     if !scene.bvh.inside(pose.translation_mm) {
