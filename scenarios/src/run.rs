@@ -17,7 +17,7 @@ use std::time::Instant;
 use bronchosim::artifacts::DegradedThresholds;
 use bronchosim::dataset::{DatasetError, write_atomic};
 use bronchosim::pose::{StampedPose, to_tum};
-use bronchosim_tracker::cues::{CueInput, CueQuality, CueQualitySummary, CueTruth};
+use bronchosim_tracker::cues::{CueInput, CueQuality, CueQualitySummary, CueTruth, Cues};
 use bronchosim_tracker::metrics::{FrameError, FrameFlags, RunMetrics, frame_errors};
 use bronchosim_tracker::{Tracker, TrackerMap, TrackerParams};
 use rayon::prelude::*;
@@ -287,7 +287,8 @@ pub struct FlownCase {
 /// Flies `scenario` once and tracks it with every method in `methods`: the frames are
 /// simulated and the cues made once, then each tracker gets the same cues, so methods differ by
 /// their settings alone. Frames are simulated in parallel batches; the methods track each batch
-/// in parallel, each in frame order, so results do not depend on the thread count.
+/// in parallel, each in frame order, while the next batch is simulated, so results do not
+/// depend on the thread count.
 pub fn fly(
     scenario: &Scenario,
     methods: &[MethodSpec],
@@ -332,84 +333,107 @@ pub fn fly(
     let mut clip = Clip::new(w, h, source.clip_len());
     let mut truth = Vec::with_capacity(frames);
     let mut tracks: Vec<Vec<TrackedFrame>> = vec![Vec::with_capacity(frames); methods.len()];
-    for start in (0..frames).step_by(BATCH) {
-        let end = (start + BATCH).min(frames);
-        let batch: Vec<SimFrame> = (start..end)
-            .into_par_iter()
-            .map(|i| {
-                simulate_frame_with(
-                    &world,
-                    &renderer,
-                    i,
-                    scenario.render.shutter_s,
-                    scenario.render.subframes,
-                    &thresholds,
-                    needs_rgb,
-                )
-            })
-            .collect::<Result<_, _>>()?;
-        // Cues in frame order: the source keeps state (drifts, persisting swaps).
-        let mut batch_cues = Vec::with_capacity(batch.len());
-        for mut sim in batch {
-            // The frame moves into the clip: the cue source sees it there, nothing else needs it.
-            clip.push(std::mem::take(&mut sim.rgb));
-            let frame_truth = CueTruth {
-                depth_mm: &sim.clean.depth_mm,
-                labels: &sim.labels,
-                artifact_mask: &sim.mask,
-                blur_px: sim.blur_px,
-                degraded: sim.degraded,
-            };
-            let views = clip.views();
-            let input = CueInput {
-                index: sim.index,
-                t_s: sim.sample.t_s,
-                clip: &views,
-                truth: Some(frame_truth),
-            };
-            let cues = source.cues(&input).ok();
-            if let Some(c) = &cues {
-                quality.add_frame(c, &frame_truth, w, h);
-            }
-            truth.push(TruthFrame {
-                pose: StampedPose {
-                    t_s: sim.sample.t_s,
-                    pose: sim.sample.world_from_camera,
-                },
-                degraded: sim.degraded,
-                branch: world.branch_name(sim.sample.branch),
-            });
-            batch_cues.push((sim.sample.t_s, cues));
-        }
-        trackers
-            .par_iter_mut()
-            .zip(tracks.par_iter_mut())
-            .for_each(|(tracker, track)| {
-                for (t_s, cues) in &batch_cues {
-                    let started = Instant::now();
-                    let estimate = tracker.track(cues.as_ref());
-                    let ms = started.elapsed().as_secs_f64() * 1e3;
-                    track.push(TrackedFrame {
+    // Batch k + 1 is simulated (and its cues made, in frame order) while the methods track
+    // batch k: the cue step runs on one core, and the trackers' loads differ, so either half
+    // alone leaves a core idle. Each tracker still sees its frames in order, one at a time.
+    let mut starts = (0..frames).step_by(BATCH);
+    let mut ready: Vec<(f64, Option<Cues>)> = Vec::new();
+    loop {
+        let next = starts.next();
+        let (made, ()) = rayon::join(
+            || -> Result<Option<Vec<(f64, Option<Cues>)>>, RunError> {
+                let Some(start) = next else {
+                    return Ok(None);
+                };
+                let end = (start + BATCH).min(frames);
+                let batch: Vec<SimFrame> = (start..end)
+                    .into_par_iter()
+                    .map(|i| {
+                        simulate_frame_with(
+                            &world,
+                            &renderer,
+                            i,
+                            scenario.render.shutter_s,
+                            scenario.render.subframes,
+                            &thresholds,
+                            needs_rgb,
+                        )
+                    })
+                    .collect::<Result<_, _>>()?;
+                // Cues in frame order: the source keeps state (drifts, persisting swaps).
+                let mut batch_cues = Vec::with_capacity(batch.len());
+                for mut sim in batch {
+                    // The frame moves into the clip: the cue source sees it there, nothing else
+                    // needs it.
+                    clip.push(std::mem::take(&mut sim.rgb));
+                    let frame_truth = CueTruth {
+                        depth_mm: &sim.clean.depth_mm,
+                        labels: &sim.labels,
+                        artifact_mask: &sim.mask,
+                        blur_px: sim.blur_px,
+                        degraded: sim.degraded,
+                    };
+                    let views = clip.views();
+                    let input = CueInput {
+                        index: sim.index,
+                        t_s: sim.sample.t_s,
+                        clip: &views,
+                        truth: Some(frame_truth),
+                    };
+                    let cues = source.cues(&input).ok();
+                    if let Some(c) = &cues {
+                        quality.add_frame(c, &frame_truth, w, h);
+                    }
+                    truth.push(TruthFrame {
                         pose: StampedPose {
-                            t_s: *t_s,
-                            pose: estimate.world_from_camera,
+                            t_s: sim.sample.t_s,
+                            pose: sim.sample.world_from_camera,
                         },
-                        branch: world
-                            .airway
-                            .branch_at(estimate.world_from_camera.translation_mm)
-                            .and_then(|b| world.branch_name(b)),
-                        cost: estimate.cost,
-                        reinit: estimate.reinit,
-                        failed: estimate.failed,
-                        ms,
-                        evaluations: estimate.evaluations,
+                        degraded: sim.degraded,
+                        branch: world.branch_name(sim.sample.branch),
                     });
+                    batch_cues.push((sim.sample.t_s, cues));
                 }
+                Ok(Some(batch_cues))
+            },
+            || {
+                trackers
+                    .par_iter_mut()
+                    .zip(tracks.par_iter_mut())
+                    .for_each(|(tracker, track)| {
+                        for (t_s, cues) in &ready {
+                            let started = Instant::now();
+                            let estimate = tracker.track(cues.as_ref());
+                            let ms = started.elapsed().as_secs_f64() * 1e3;
+                            track.push(TrackedFrame {
+                                pose: StampedPose {
+                                    t_s: *t_s,
+                                    pose: estimate.world_from_camera,
+                                },
+                                branch: world
+                                    .airway
+                                    .branch_at(estimate.world_from_camera.translation_mm)
+                                    .and_then(|b| world.branch_name(b)),
+                                cost: estimate.cost,
+                                reinit: estimate.reinit,
+                                failed: estimate.failed,
+                                ms,
+                                evaluations: estimate.evaluations,
+                            });
+                        }
+                    });
+            },
+        );
+        if !ready.is_empty() {
+            progress(RunProgress::Frames {
+                done: tracks.first().map_or(truth.len(), Vec::len),
+                total: frames,
             });
-        progress(RunProgress::Frames {
-            done: truth.len(),
-            total: frames,
-        });
+        }
+        match made? {
+            Some(next_cues) => ready = next_cues,
+            None => break,
+        }
     }
     let centerlines_mm = world
         .airway

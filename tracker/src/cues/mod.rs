@@ -174,7 +174,7 @@ pub enum CueError {
 
 /// A source of per-frame cues. Called once per frame, in frame order; a source may keep state
 /// between frames (drifting scale, persisting identity swaps, a clip buffer of its own).
-pub trait CueSource {
+pub trait CueSource: Send {
     /// A short name for messages and metrics (`"perturbed"`, `"onnx"`).
     fn name(&self) -> &str;
     /// How many recent frames [`CueInput::clip`] should hold (1 for a single-frame model, 16

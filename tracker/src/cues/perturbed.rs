@@ -179,6 +179,15 @@ struct DepthStats {
     max_mm: f32,
 }
 
+/// Where one output column (or row) of the depth resampling reads the frame: the two bilinear
+/// taps, the weight of the second, and the nearest pixel (for the artifact mask).
+struct Tap {
+    lo: usize,
+    hi: usize,
+    t: f32,
+    nearest: usize,
+}
+
 fn depth_stats(depth_mm: &[f32]) -> Option<DepthStats> {
     let mut valid: Vec<f32> = depth_mm
         .iter()
@@ -431,22 +440,36 @@ impl PerturbedCues {
                 w * h
             }
         ];
-        for j in 0..h {
-            let y = ((j as f64 + 0.5) * fh as f64 / h as f64 - 0.5).clamp(0.0, (fh - 1) as f64);
-            let y0 = y.floor() as usize;
-            let y1 = (y0 + 1).min(fh - 1);
-            let ty = (y - y0 as f64) as f32;
-            for i in 0..w {
-                let x = ((i as f64 + 0.5) * fw as f64 / w as f64 - 0.5).clamp(0.0, (fw - 1) as f64);
-                let x0 = x.floor() as usize;
-                let x1 = (x0 + 1).min(fw - 1);
-                let tx = (x - x0 as f64) as f32;
-                let top = filled[y0 * fw + x0] * (1.0 - tx) + filled[y0 * fw + x1] * tx;
-                let bottom = filled[y1 * fw + x0] * (1.0 - tx) + filled[y1 * fw + x1] * tx;
-                z[j * w + i] = top * (1.0 - ty) + bottom * ty;
-                if !mask.is_empty() {
-                    let (xn, yn) = (x.round() as usize, y.round() as usize);
-                    mask[j * w + i] = truth.artifact_mask[yn.min(fh - 1) * fw + xn.min(fw - 1)];
+        // The sample positions of a column (or row) are the same on every row (column): taps,
+        // weight and nearest pixel once per output column and once per output row.
+        let taps = |out: usize, size: usize| -> Vec<Tap> {
+            (0..out)
+                .map(|i| {
+                    let x = ((i as f64 + 0.5) * size as f64 / out as f64 - 0.5)
+                        .clamp(0.0, (size - 1) as f64);
+                    let lo = x.floor() as usize;
+                    Tap {
+                        lo,
+                        hi: (lo + 1).min(size - 1),
+                        t: (x - lo as f64) as f32,
+                        nearest: (x.round() as usize).min(size - 1),
+                    }
+                })
+                .collect()
+        };
+        let (xs, ys) = (taps(w, fw), taps(h, fh));
+        for (j, y) in ys.iter().enumerate() {
+            let (top_row, bottom_row) = (&filled[y.lo * fw..], &filled[y.hi * fw..]);
+            let z_row = &mut z[j * w..(j + 1) * w];
+            for (zk, x) in z_row.iter_mut().zip(&xs) {
+                let top = top_row[x.lo] * (1.0 - x.t) + top_row[x.hi] * x.t;
+                let bottom = bottom_row[x.lo] * (1.0 - x.t) + bottom_row[x.hi] * x.t;
+                *zk = top * (1.0 - y.t) + bottom * y.t;
+            }
+            if !mask.is_empty() {
+                let mask_row = &truth.artifact_mask[y.nearest * fw..];
+                for (m, x) in mask[j * w..(j + 1) * w].iter_mut().zip(&xs) {
+                    *m = mask_row[x.nearest];
                 }
             }
         }
@@ -508,13 +531,14 @@ impl PerturbedCues {
                 })
                 .collect();
             for j in 0..h {
-                for i in 0..w {
-                    let s: f64 = cols
-                        .iter()
-                        .zip(&rows)
-                        .map(|(c, r)| c[i].0 * r[j].0 - c[i].1 * r[j].1)
-                        .sum();
-                    z[j * w + i] *= (norm * s).exp() as f32;
+                let row: [(f64, f64); WARP_WAVES] = std::array::from_fn(|k| rows[k][j]);
+                for (i, zk) in z[j * w..(j + 1) * w].iter_mut().enumerate() {
+                    // The waves summed in order; the sign of a zero start cannot reach `exp`.
+                    let mut s = -0.0f64;
+                    for (c, r) in cols.iter().zip(&row) {
+                        s += c[i].0 * r.0 - c[i].1 * r.1;
+                    }
+                    *zk *= (norm * s).exp() as f32;
                 }
             }
         }
