@@ -230,6 +230,9 @@ pub struct RunSummary {
 /// few enough to keep memory small.
 const BATCH: usize = 16;
 
+/// One frame's time, s, and its cues (`None` when the source failed on it).
+type TimedCues = (f64, Option<Cues>);
+
 /// One way of tracking a flight: a name for tables and folders, and the tracker's settings.
 #[derive(Clone, Debug)]
 pub struct MethodSpec {
@@ -337,11 +340,11 @@ pub fn fly(
     // batch k: the cue step runs on one core, and the trackers' loads differ, so either half
     // alone leaves a core idle. Each tracker still sees its frames in order, one at a time.
     let mut starts = (0..frames).step_by(BATCH);
-    let mut ready: Vec<(f64, Option<Cues>)> = Vec::new();
+    let mut ready: Vec<TimedCues> = Vec::new();
     loop {
         let next = starts.next();
         let (made, ()) = rayon::join(
-            || -> Result<Option<Vec<(f64, Option<Cues>)>>, RunError> {
+            || -> Result<Option<Vec<TimedCues>>, RunError> {
                 let Some(start) = next else {
                     return Ok(None);
                 };
