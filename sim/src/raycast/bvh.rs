@@ -435,37 +435,47 @@ fn sah_split(
     }
     let mut best: Option<(usize, usize, f32)> = None;
     for axis in (0..3).filter(|&axis| usable[axis]) {
-        let (bin_boxes, bin_counts) = (&bin_boxes[axis], &bin_counts[axis]);
-        // Sweep from the right: right_cost[k] for the planes between bins k-1 and k.
-        let mut right_cost = [0f32; BINS];
-        let mut acc = Aabb::EMPTY;
-        let mut count = 0u32;
-        for k in (1..BINS).rev() {
-            acc.grow(&bin_boxes[k]);
-            count += bin_counts[k];
-            right_cost[k] = if count > 0 {
-                count as f32 * acc.half_area()
-            } else {
-                f32::INFINITY
-            };
-        }
-        let mut acc = Aabb::EMPTY;
-        let mut count = 0u32;
-        for k in 1..BINS {
-            acc.grow(&bin_boxes[k - 1]);
-            count += bin_counts[k - 1];
-            if count == 0 {
-                continue;
-            }
-            let cost = TRAVERSAL_COST * bounds.half_area()
-                + count as f32 * acc.half_area()
-                + right_cost[k];
-            if cost.is_finite() && best.is_none_or(|(_, _, c)| cost < c) {
-                best = Some((axis, k, cost));
-            }
-        }
+        sweep(axis, &bin_boxes[axis], &bin_counts[axis], bounds, &mut best);
     }
     best
+}
+
+/// The SAH sweep over one axis's bins: keeps in `best` the cheapest plane so far (a strictly
+/// lower cost replaces it, so earlier axes and planes win ties).
+fn sweep(
+    axis: usize,
+    bin_boxes: &[Aabb; BINS],
+    bin_counts: &[u32; BINS],
+    bounds: &Aabb,
+    best: &mut Option<(usize, usize, f32)>,
+) {
+    // Sweep from the right: right_cost[k] for the planes between bins k-1 and k.
+    let mut right_cost = [0f32; BINS];
+    let mut acc = Aabb::EMPTY;
+    let mut count = 0u32;
+    for k in (1..BINS).rev() {
+        acc.grow(&bin_boxes[k]);
+        count += bin_counts[k];
+        right_cost[k] = if count > 0 {
+            count as f32 * acc.half_area()
+        } else {
+            f32::INFINITY
+        };
+    }
+    let mut acc = Aabb::EMPTY;
+    let mut count = 0u32;
+    for k in 1..BINS {
+        acc.grow(&bin_boxes[k - 1]);
+        count += bin_counts[k - 1];
+        if count == 0 {
+            continue;
+        }
+        let cost =
+            TRAVERSAL_COST * bounds.half_area() + count as f32 * acc.half_area() + right_cost[k];
+        if cost.is_finite() && best.is_none_or(|(_, _, c)| cost < c) {
+            *best = Some((axis, k, cost));
+        }
+    }
 }
 
 #[cfg(test)]
@@ -572,7 +582,7 @@ mod tests {
         (nodes, order, depth_max)
     }
 
-    /// The per-axis SAH sweep the one-pass binning replaced.
+    /// The per-axis SAH binning the one-pass binning replaced (the sweep over the bins is shared).
     fn sah_split_reference(
         items: &[u32],
         boxes: &[Aabb],
@@ -593,34 +603,7 @@ mod tests {
                 bin_boxes[b].grow(&boxes[i as usize]);
                 bin_counts[b] += 1;
             }
-            // Sweep from the right: right_cost[k] for the planes between bins k-1 and k.
-            let mut right_cost = [0f32; BINS];
-            let mut acc = Aabb::EMPTY;
-            let mut count = 0u32;
-            for k in (1..BINS).rev() {
-                acc.grow(&bin_boxes[k]);
-                count += bin_counts[k];
-                right_cost[k] = if count > 0 {
-                    count as f32 * acc.half_area()
-                } else {
-                    f32::INFINITY
-                };
-            }
-            let mut acc = Aabb::EMPTY;
-            let mut count = 0u32;
-            for k in 1..BINS {
-                acc.grow(&bin_boxes[k - 1]);
-                count += bin_counts[k - 1];
-                if count == 0 {
-                    continue;
-                }
-                let cost = TRAVERSAL_COST * bounds.half_area()
-                    + count as f32 * acc.half_area()
-                    + right_cost[k];
-                if cost.is_finite() && best.is_none_or(|(_, _, c)| cost < c) {
-                    best = Some((axis, k, cost));
-                }
-            }
+            sweep(axis, &bin_boxes, &bin_counts, bounds, &mut best);
         }
         best
     }
