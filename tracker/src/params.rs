@@ -22,8 +22,12 @@ pub struct TrackerParams {
     /// drop of 0.1.
     pub alpha_landmarks: f64,
     /// Weight of the centerline term (negative log of the paper's Gaussian product: 0.5 at
-    /// `d = r/2` or at 30° off the branch axis). Default 0.02: a weak prior that keeps the
+    /// `d = r/2` or at 30° off the branch axis). Default 0.01: a weak prior that keeps the
     /// estimate in the lumen without pulling a scope that really is off-axis onto the axis.
+    /// Measured on suite `paper10`, pansv2 over all ten patients (see `docs/benchmarks.md`):
+    /// SR-5 0.776 at 0.02, 0.791 at 0.01, 0.792 at 0.005; 0.01 keeps the gain with less spread
+    /// between patients (patient-07: 0.80, 0.79, 0.71), and 0.005 lets the perfect-cue flight
+    /// of the unit tests lag 5.5 mm behind in the right main bronchus.
     pub alpha_centerline: f64,
     /// Use the depth term. Default true.
     pub use_depth: bool,
@@ -119,7 +123,7 @@ impl Default for TrackerParams {
         Self {
             alpha_depth: 1.0,
             alpha_landmarks: 2.0,
-            alpha_centerline: 0.02,
+            alpha_centerline: 0.01,
             use_depth: true,
             use_landmarks: true,
             use_centerline: true,
