@@ -72,6 +72,16 @@ pub struct TrackerParams {
     /// Start each search from the better (by cost) of the previous estimate and a
     /// constant-velocity prediction from the last two estimates. Default true.
     pub motion_model: bool,
+    /// Centre the translation part of the motion prior (`alpha_motion`) on the
+    /// constant-velocity prediction's position even when the search starts from the held
+    /// estimate (needs `motion_model`; `false`: centred on the search's start; rotation is
+    /// always centred on the start). Default true: a prior centred on the held pose ratchets
+    /// the estimate's speed down along directions the cues barely observe (see
+    /// the [`crate::tracker`] module). Measured on suite `paper10`, pansv2 over all ten
+    /// patients (see `docs/benchmarks.md`): SR-5 / SR-10 0.791 / 0.903 with `false`, 0.802 /
+    /// 0.910 with `true`; frames more than 5 mm off in the trachea within the first 120 frames
+    /// of each patient 596 → 506.
+    pub prior_at_prediction: bool,
     /// Rotation lever of the pose increment, mm ([`crate::increment`]; > 0). Default 30 (the
     /// chart's own [`crate::increment::DEFAULT_LEVER_MM`] is 10): one increment unit is then
     /// 1/30 rad ≈ 1.9°, so the motion prior (`alpha_motion`) charges a frame-to-frame turn of
@@ -107,8 +117,8 @@ pub struct TrackerParams {
     pub reinit_min_votes: usize,
     /// Weight of the motion prior of the frame-to-frame search (≥ 0 and finite; 0 = none):
     /// `alpha_motion · |x|²` is added to the cost Powell minimises, `x` the pose increment from
-    /// the search's start (the previous estimate or the constant-velocity prediction; mm, and
-    /// lever-mm for rotations). Along directions the cues do not observe (axial position in a
+    /// the prior's centre (the constant-velocity prediction with `prior_at_prediction`, else
+    /// the search's start; mm, and lever-mm for rotations). Along directions the cues do not observe (axial position in a
     /// straight tube, where relative depth looks the same at every depth; everything on a blind
     /// frame) the image terms are flat and noise would walk the estimate; the prior keeps it on
     /// the motion model there and is negligible where the image terms have a clear minimum. The
@@ -138,6 +148,7 @@ impl Default for TrackerParams {
             ftol: 2e-4,
             line_tol: 0.02,
             motion_model: true,
+            prior_at_prediction: true,
             lever_mm: 30.0,
             missing_landmark_penalty: 0.5,
             centerline_cap: 8.0,

@@ -14,8 +14,9 @@
 //!    ablation that way);
 //! 3. minimises the cost with Powell over a pose increment around the previous estimate
 //!    ([`crate::increment`]), at most `max_evaluations` evaluations, with the motion prior
-//!    `alpha_motion · |x|²` on the increment `x` from the search's start added to the cost (so
-//!    that directions the cues do not observe stay on the motion model);
+//!    `alpha_motion · |x − c|²` added to the cost, `c` the constant-velocity prediction's
+//!    translation (with `prior_at_prediction`; else the search's start), so that directions
+//!    the cues do not observe stay on the motion model;
 //! 4. when the final cost is above `tau` (the paper's failure test), or the tracker was lost,
 //!    and the view has recovered — this frame's detections name the window's winner and at
 //!    least `reinit_min_votes` frames of the window do — **re-initialises**: poses at
@@ -220,8 +221,13 @@ impl<'m> Tracker<'m> {
                 }
             }
         }
-        let start = self.start(&prepared);
-        let mut best = self.search(&prepared, &start, self.params.alpha_motion);
+        let (start, prior_centre) = self.start(&prepared);
+        let mut best = self.search(
+            &prepared,
+            &start,
+            self.params.alpha_motion,
+            prior_centre.as_ref(),
+        );
         let mut reinit = false;
         if self.params.reinit
             && (self.lost || !(best.is_some_and(|b| b.cost <= self.params.tau)))
@@ -271,11 +277,21 @@ impl<'m> Tracker<'m> {
         }
     }
 
-    /// Where this frame's search starts: the previous estimate, or (with the motion model) the
-    /// constant-velocity prediction when it costs less.
-    fn start(&mut self, cues: &PreparedCues) -> Pose {
+    /// Where this frame's search starts — the previous estimate, or (with the motion model) the
+    /// constant-velocity prediction when it costs less — and where its motion prior is centred
+    /// when that is not the start: the prediction's position, with `prior_at_prediction`.
+    ///
+    /// Why the prior may sit where the search does not start: along a direction the cues barely
+    /// observe (axial position in the long, straight trachea, seen through landmark positions
+    /// that err by a few per cent of the image for frames on end) the two start costs differ by
+    /// noise, so about every other frame the search starts from the held pose; a prior centred
+    /// there pulls that frame's step towards zero, the next prediction is shorter, and the
+    /// estimate's speed ratchets down while the scope goes on (on `paper10` the estimate fell up
+    /// to 30 mm behind in the trachea with a cost below τ). Centred on the prediction, the prior
+    /// keeps the estimate moving where the cues are silent and still yields where they speak.
+    fn start(&mut self, cues: &PreparedCues) -> (Pose, Option<Pose>) {
         let Some(before) = self.before.filter(|_| self.params.motion_model) else {
-            return self.estimate;
+            return (self.estimate, None);
         };
         // The last motion in the camera frame, applied once more.
         let step = before.inverse().compose(&self.estimate);
@@ -285,18 +301,33 @@ impl<'m> Tracker<'m> {
             .model
             .evaluate(map, params, cues, branches, &self.estimate);
         let (moved, _) = self.model.evaluate(map, params, cues, branches, &predicted);
+        let centre = self.params.prior_at_prediction.then_some(predicted);
         if moved < held {
-            predicted
+            (predicted, centre)
         } else {
-            self.estimate
+            (self.estimate, centre)
         }
     }
 
-    /// Powell from `start` on the cost plus the motion prior `alpha_motion · |x|²`; the
+    /// Powell from `start` on the cost plus the motion prior `alpha_motion · |x − c|²`, `c` the
+    /// translation of `prior_centre` from `start` (no rotation; 0 when there is no centre); the
     /// candidate lowest by that sum, with its cost (prior left out). `None` when `start` cannot
     /// be charted.
-    fn search(&mut self, cues: &PreparedCues, start: &Pose, alpha_motion: f64) -> Option<Found> {
+    fn search(
+        &mut self,
+        cues: &PreparedCues,
+        start: &Pose,
+        alpha_motion: f64,
+        prior_centre: Option<&Pose>,
+    ) -> Option<Found> {
         let chart = PoseIncrement::new(start, self.params.lever_mm).ok()?;
+        // Only the translation moves: rotations are what the cues observe best, and a turn
+        // carried on at a bend overshoots it (the perfect-cue flight of the tests then erred
+        // 5.1 mm entering the right main bronchus, against 2.7 mm with translation alone).
+        let centre = prior_centre.map_or([0.0; 6], |c| {
+            let x = chart.increment_to(c);
+            [x[0], x[1], x[2], 0.0, 0.0, 0.0]
+        });
         let options = PowellOptions {
             xtol: self.params.xtol,
             ftol: self.params.ftol,
@@ -312,7 +343,8 @@ impl<'m> Tracker<'m> {
             |x: &[f64; 6]| {
                 let pose = chart.candidate(x);
                 let (cost, terms) = model.evaluate(map, params, cues, branches, &pose);
-                let total = cost + alpha_motion * x.iter().map(|v| v * v).sum::<f64>();
+                let prior: f64 = x.iter().zip(&centre).map(|(v, c)| (v - c) * (v - c)).sum();
+                let total = cost + alpha_motion * prior;
                 if best.is_none_or(|(t, _)| total < t) {
                     best = Some((total, Found { pose, cost, terms }));
                 }
@@ -359,7 +391,7 @@ impl<'m> Tracker<'m> {
         scored.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         let mut best: Option<Found> = None;
         for &(_, _, pose) in scored.iter().take(self.params.reinit_refine) {
-            if let Some(found) = self.search(cues, &pose, 0.0)
+            if let Some(found) = self.search(cues, &pose, 0.0, None)
                 && best.is_none_or(|b| found.cost < b.cost)
             {
                 best = Some(found);

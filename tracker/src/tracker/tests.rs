@@ -336,3 +336,45 @@ fn a_far_vote_does_not_drag_the_centerline_term_off_the_estimates_branch() {
     let (error_mm, _) = pose_error(&poses[7], &last.world_from_camera);
     assert!(error_mm < 5.0, "{error_mm} mm, {last:?}");
 }
+
+#[test]
+fn the_motion_prior_is_centred_on_the_prediction() {
+    // Two frames 1.5 mm apart sideways (a motion the cues observe well, so the estimates follow
+    // it) set up a velocity; the third frame's cues show the second pose again (the scope
+    // stopped), so the held estimate costs less than the prediction and the search starts from
+    // it. A prior this strong then puts the estimate at its centre: the held pose when centred
+    // on the start, the predicted one 1.5 mm on when centred on the prediction.
+    let camera = frame_camera();
+    let first = flight(1, 1.0, 30.0)[0];
+    let side = first.transform_vector(Vec3::X) * 1.5;
+    let second = Pose::new(first.rotation, first.translation_mm + side);
+    let after_stop = |prior_at_prediction: bool| {
+        let params = TrackerParams {
+            prior_at_prediction,
+            ..test_params()
+        };
+        let mut tracker = Tracker::new(map(), &camera, &params, first).expect("tracker");
+        let e0 = tracker.track(Some(&perfect_cues(&camera, &first)));
+        let e1 = tracker.track(Some(&perfect_cues(&camera, &second)));
+        assert!(!e1.failed);
+        let moved = e1.world_from_camera.translation_mm - e0.world_from_camera.translation_mm;
+        assert!(
+            moved.dot(side) > 1.5 * 1.5 * 0.8,
+            "the estimate follows: {moved:?}"
+        );
+        tracker.params.alpha_motion = 1.0;
+        let e2 = tracker.track(Some(&perfect_cues(&camera, &second)));
+        let step = e2.world_from_camera.translation_mm - e1.world_from_camera.translation_mm;
+        (step.length(), step.dot(moved) / moved.length_squared())
+    };
+    let (at_start, _) = after_stop(false);
+    assert!(
+        at_start < 0.3,
+        "centred on the held start, the estimate stays: moved {at_start} mm"
+    );
+    let (_, along) = after_stop(true);
+    assert!(
+        (0.8..1.2).contains(&along),
+        "centred on the prediction, the estimate repeats the last step: {along} of it"
+    );
+}
