@@ -118,11 +118,12 @@ pub struct TrackerParams {
     /// Weight of the motion prior of the frame-to-frame search (≥ 0 and finite; 0 = none):
     /// `alpha_motion · |x|²` is added to the cost Powell minimises, `x` the pose increment from
     /// the prior's centre (the constant-velocity prediction with `prior_at_prediction`, else
-    /// the search's start; mm, and lever-mm for rotations). Along directions the cues do not observe (axial position in a
-    /// straight tube, where relative depth looks the same at every depth; everything on a blind
-    /// frame) the image terms are flat and noise would walk the estimate; the prior keeps it on
-    /// the motion model there and is negligible where the image terms have a clear minimum. The
-    /// reported cost and the τ test leave it out; re-initialisation searches do not use it.
+    /// the search's start; mm, and lever-mm for rotations). Along directions the cues do not
+    /// observe (axial position in a straight tube, where relative depth looks the same at every
+    /// depth; everything on a blind frame) the image terms are flat and noise would walk the
+    /// estimate; the prior keeps it on the motion model there and is negligible where the image
+    /// terms have a clear minimum. The reported cost and the τ test leave it out;
+    /// re-initialisation searches do not use it.
     /// Default 1e-3 (a 3 mm step costs 0.009, a 10 mm one 0.1): measured on patient-01, SR-5
     /// 0.774 without, 0.794 at 3e-4, 0.825 at 1e-3, 0.818 at 3e-3, 0.810 at 1e-2.
     pub alpha_motion: f64,
