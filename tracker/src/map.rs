@@ -114,6 +114,8 @@ pub struct TrackerMap {
     named_parent: Vec<Option<BranchId>>,
     /// Depth of each branch in the tree of named branches (0 for the trachea).
     named_depth: Vec<u32>,
+    /// Whether each branch is an unnamed trunk: no name, but a named branch below it.
+    trunk: Vec<bool>,
     centerlines: Vec<Centerline>,
 }
 
@@ -145,6 +147,18 @@ impl TrackerMap {
             named_depth[b.id as usize] = named_parent[b.id as usize]
                 .map_or(0, |p| named_depth[p as usize] + u32::from(b.name.is_some()));
         }
+        // Children follow their parents, so one pass in reverse id order sees every subtree first.
+        let mut named_below = vec![false; tree.branches.len()];
+        for b in tree.branches.iter().rev() {
+            named_below[b.id as usize] = b.children.iter().any(|&c| {
+                tree.branch(c).is_some_and(|c| c.name.is_some()) || named_below[c as usize]
+            });
+        }
+        let trunk = tree
+            .branches
+            .iter()
+            .map(|b| b.name.is_none() && named_below[b.id as usize])
+            .collect();
         let centerlines = tree
             .branches
             .iter()
@@ -157,6 +171,7 @@ impl TrackerMap {
             landmark_by_name,
             named_parent,
             named_depth,
+            trunk,
             centerlines,
         })
     }
@@ -205,6 +220,23 @@ impl TrackerMap {
     /// Depth of branch `id` among the named branches (trachea 0, main bronchi 1, ...).
     pub fn named_depth(&self, id: BranchId) -> u32 {
         self.named_depth.get(id as usize).copied().unwrap_or(0)
+    }
+
+    /// Where a branch-level location `id` can put the camera: `id` itself and the unnamed trunks
+    /// below it down to the next named branches (a trunk has no landmark of its own, so a camera
+    /// in the stem shared by RB1 and RB2 sees only named descendants of RUL and is located in
+    /// RUL), proximal first, into `out`.
+    pub fn location_region(&self, id: BranchId, out: &mut Vec<BranchId>) {
+        out.clear();
+        out.push(id);
+        let mut next = 0;
+        while let Some(&b) = out.get(next) {
+            next += 1;
+            if let Some(branch) = self.tree().branch(b) {
+                let trunks = branch.children.iter().copied();
+                out.extend(trunks.filter(|&c| self.trunk.get(c as usize) == Some(&true)));
+            }
+        }
     }
 
     /// The centerline of branch `id`.

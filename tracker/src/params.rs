@@ -98,8 +98,9 @@ pub struct TrackerParams {
     pub centerline_cap: f64,
     /// Roll hypotheses tried per position on re-initialisation (1..=36). Default 8 (45° apart).
     pub reinit_rolls: usize,
-    /// Positions along the voted branch tried on re-initialisation (1..=9), spread evenly
-    /// around its middle (the paper uses the middle alone: 1). Default 3 (at 25, 50, 75 %).
+    /// Positions along the voted branch, and along each unnamed trunk below it, tried on
+    /// re-initialisation (1..=9), spread evenly around each one's middle (the paper uses the
+    /// voted branch's middle alone: 1). Default 3 (at 25, 50, 75 %).
     pub reinit_positions: usize,
     /// Hypotheses (best by their starting cost) refined by Powell on re-initialisation
     /// (1..=`reinit_rolls · reinit_positions`). Default 2.

@@ -21,7 +21,9 @@
 //!    and the view has recovered — this frame's detections name the window's winner and at
 //!    least `reinit_min_votes` frames of the window do — **re-initialises**: poses at
 //!    `reinit_positions` points along the voted branch's centerline (the paper takes its centre
-//!    only), facing along it, at `reinit_rolls` rolls each, are scored once; the
+//!    only) and along each unnamed trunk below it ([`TrackerMap::location_region`]: a camera in
+//!    the stem shared by two segments sees only their landmarks, and is voted into the named
+//!    branch above), facing along it, at `reinit_rolls` rolls each, are scored once; the
 //!    `reinit_refine` best are refined by Powell;
 //!    the lowest cost of all (the plain search included) wins if it passes the `tau` test, and
 //!    `reinit` is reported when a hypothesis won;
@@ -358,34 +360,47 @@ impl<'m> Tracker<'m> {
         best.map(|(_, b)| b).filter(|b| b.cost.is_finite())
     }
 
-    /// Re-initialisation hypotheses along `branch` (see the module docs); the best refined one.
+    /// Re-initialisation hypotheses along `branch` and the unnamed trunks below it (see the
+    /// module docs); the best refined one.
     fn reinitialise(&mut self, cues: &PreparedCues, branch: BranchId) -> Option<Found> {
         let map = self.map;
-        let centerline = map.centerline(branch)?;
-        centerline_branches(map, branch, &mut self.branches);
-        if !self.params.use_centerline {
-            self.branches.clear();
+        let mut region = Vec::new();
+        map.location_region(branch, &mut region);
+        self.branches.clear();
+        if self.params.use_centerline {
+            let mut around = Vec::new();
+            for &b in &region {
+                centerline_branches(map, b, &mut around);
+                for id in &around {
+                    if !self.branches.contains(id) {
+                        self.branches.push(*id);
+                    }
+                }
+            }
         }
         let (positions, rolls) = (self.params.reinit_positions, self.params.reinit_rolls);
-        let mut scored: Vec<(f64, usize, Pose)> = Vec::with_capacity(positions * rolls);
-        for k in 0..positions {
-            let fraction = if positions == 1 {
-                0.5
-            } else {
-                0.25 + 0.5 * k as f32 / (positions - 1) as f32
-            };
-            let Some((eye_mm, tangent)) = centerline.at_fraction(fraction) else {
-                continue;
-            };
-            for r in 0..rolls {
-                let roll_rad = std::f32::consts::TAU * r as f32 / rolls as f32;
-                let Some(pose) = facing(eye_mm, tangent, roll_rad) else {
+        let mut scored: Vec<(f64, usize, Pose)> =
+            Vec::with_capacity(region.len() * positions * rolls);
+        for centerline in region.iter().filter_map(|&b| map.centerline(b)) {
+            for k in 0..positions {
+                let fraction = if positions == 1 {
+                    0.5
+                } else {
+                    0.25 + 0.5 * k as f32 / (positions - 1) as f32
+                };
+                let Some((eye_mm, tangent)) = centerline.at_fraction(fraction) else {
                     continue;
                 };
-                let (cost, _) = self
-                    .model
-                    .evaluate(map, &self.params, cues, &self.branches, &pose);
-                scored.push((cost, scored.len(), pose));
+                for r in 0..rolls {
+                    let roll_rad = std::f32::consts::TAU * r as f32 / rolls as f32;
+                    let Some(pose) = facing(eye_mm, tangent, roll_rad) else {
+                        continue;
+                    };
+                    let (cost, _) =
+                        self.model
+                            .evaluate(map, &self.params, cues, &self.branches, &pose);
+                    scored.push((cost, scored.len(), pose));
+                }
             }
         }
         scored.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));

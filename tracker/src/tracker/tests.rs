@@ -378,3 +378,96 @@ fn the_motion_prior_is_centred_on_the_prediction() {
         "centred on the prediction, the estimate repeats the last step: {along} of it"
     );
 }
+
+#[test]
+fn a_location_reaches_the_unnamed_trunks_below_it() {
+    let m = map();
+    let tree = m.tree();
+    let mut region = Vec::new();
+    let mut trunks = 0;
+    for b in &tree.branches {
+        let named_below = |id: BranchId| {
+            let mut stack = vec![id];
+            while let Some(x) = stack.pop() {
+                let x = tree.branch(x).expect("branch");
+                if x.id != id && x.name.is_some() {
+                    return true;
+                }
+                stack.extend(x.children.iter().copied());
+            }
+            false
+        };
+        let is_trunk = b.name.is_none() && named_below(b.id);
+        trunks += usize::from(is_trunk);
+        let Some(parent) = m.named_parent(b.id) else {
+            continue;
+        };
+        m.location_region(parent, &mut region);
+        assert_eq!(region[0], parent);
+        // A trunk sits in its named ancestor's region when every branch between them is a
+        // trunk too, which holds for all of them: trunks only hang below names or trunks.
+        assert_eq!(
+            region.contains(&b.id),
+            is_trunk,
+            "branch {} under {:?}",
+            b.id,
+            m.branch_name(parent)
+        );
+    }
+    assert!(
+        trunks > 0,
+        "the adult template has unnamed trunks (the basal trunks at least)"
+    );
+    // Below a subsegment every branch is unnamed and no name follows: its region is itself.
+    let rb1a = m.branch_id("RB1a").expect("RB1a");
+    m.location_region(rb1a, &mut region);
+    assert_eq!(region, [rb1a]);
+}
+
+#[test]
+fn a_camera_in_an_unnamed_trunk_is_recovered_by_reinitialisation() {
+    // The trunk's landmarks are its named descendants', so the vote names the trunk's named
+    // parent; the hypotheses must reach below it to find the camera.
+    let m = map();
+    let trunk = m
+        .tree()
+        .branches
+        .iter()
+        .filter(|b| b.name.is_none() && b.length_mm() > 8.0)
+        .find(|b| {
+            m.named_parent(b.id).is_some_and(|p| {
+                let mut region = Vec::new();
+                m.location_region(p, &mut region);
+                region.contains(&b.id)
+            })
+        })
+        .expect("a trunk at least 8 mm long");
+    let (eye_mm, tangent) = m
+        .centerline(trunk.id)
+        .and_then(|c| c.at_fraction(0.55))
+        .expect("centerline point");
+    let camera = frame_camera();
+    let truth = crate::cost::facing(eye_mm, tangent, 0.4).expect("pose");
+    let lmb = m.centerline(m.branch_id("LMB").expect("LMB")).expect("LMB");
+    let (far_mm, far_tangent) = lmb.at_fraction(0.5).expect("point");
+    let params = test_params();
+    let mut tracker = Tracker::new(
+        map(),
+        &camera,
+        &params,
+        crate::cost::facing(far_mm, -far_tangent, 1.0).expect("pose"),
+    )
+    .expect("tracker");
+    let cues = perfect_cues(&camera, &truth);
+    let mut errors = Vec::new();
+    for _ in 0..6 {
+        let est = tracker.track(Some(&cues));
+        errors.push(pose_error(&truth, &est.world_from_camera).0);
+    }
+    assert!(
+        errors.last().is_some_and(|&e| e < 3.0),
+        "trunk {} under {:?}: errors {errors:?}",
+        trunk.id,
+        m.named_parent(trunk.id).and_then(|p| m.branch_name(p))
+    );
+}
