@@ -404,6 +404,29 @@ pub fn centerline_branches(map: &TrackerMap, branch: BranchId, out: &mut Vec<Bra
     out.extend(b.children.iter().copied());
 }
 
+/// The union of [`centerline_branches`] over `roots`, each branch once, in first-seen order,
+/// into `out`: the term's set when it looks around several branches at once.
+pub fn union_centerline_branches(
+    map: &TrackerMap,
+    roots: impl IntoIterator<Item = BranchId>,
+    out: &mut Vec<BranchId>,
+) {
+    out.clear();
+    for root in roots {
+        let Some(b) = map.tree().branch(root) else {
+            continue;
+        };
+        let around = std::iter::once(root)
+            .chain(b.parent)
+            .chain(b.children.iter().copied());
+        for id in around {
+            if !out.contains(&id) {
+                out.push(id);
+            }
+        }
+    }
+}
+
 /// Unit vector helper for tests and re-initialisation: the camera pose at `eye_mm` facing along
 /// `forward`, rolled by `roll_rad` about the optical axis from the "down = posterior" frame.
 pub fn facing(eye_mm: Vec3, forward: Vec3, roll_rad: f32) -> Option<Pose> {

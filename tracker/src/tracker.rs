@@ -43,7 +43,9 @@ use bronchosim::camera::{Camera, CameraError};
 use bronchosim::pose::Pose;
 use bronchosim::render::RenderError;
 
-use crate::cost::{CostModel, CostTerms, PreparedCues, centerline_branches, facing};
+use crate::cost::{
+    CostModel, CostTerms, PreparedCues, centerline_branches, facing, union_centerline_branches,
+};
 use crate::cues::Cues;
 use crate::increment::PoseIncrement;
 use crate::map::TrackerMap;
@@ -213,15 +215,8 @@ impl<'m> Tracker<'m> {
         self.branches.clear();
         if centerline_usable {
             let own = self.map.nearest_branch(self.estimate.translation_mm);
-            let mut extra = Vec::new();
-            for b in [voted, own].into_iter().flatten() {
-                centerline_branches(self.map, b, &mut extra);
-                for id in &extra {
-                    if !self.branches.contains(id) {
-                        self.branches.push(*id);
-                    }
-                }
-            }
+            let roots = [voted, own].into_iter().flatten();
+            union_centerline_branches(self.map, roots, &mut self.branches);
         }
         let (start, prior_centre) = self.start(&prepared);
         let mut best = self.search(
@@ -284,13 +279,14 @@ impl<'m> Tracker<'m> {
     /// when that is not the start: the prediction's position, with `prior_at_prediction`.
     ///
     /// Why the prior may sit where the search does not start: along a direction the cues barely
-    /// observe (axial position in the long, straight trachea, seen through landmark positions
-    /// that err by a few per cent of the image for frames on end) the two start costs differ by
-    /// noise, so about every other frame the search starts from the held pose; a prior centred
-    /// there pulls that frame's step towards zero, the next prediction is shorter, and the
-    /// estimate's speed ratchets down while the scope goes on (on `paper10` the estimate fell up
-    /// to 30 mm behind in the trachea with a cost below τ). Centred on the prediction, the prior
-    /// keeps the estimate moving where the cues are silent and still yields where they speak.
+    /// observe (axial position in the long, straight trachea, seen only through the far carina's
+    /// few cells of the depth grid and through landmark positions that err by a few per cent of
+    /// the image for frames on end) the two start costs differ by noise, so about every other
+    /// frame the search starts from the held pose; a prior centred there pulls that frame's step
+    /// towards zero, the next prediction is shorter, and the estimate's speed ratchets down while
+    /// the scope goes on (on `paper10` the estimate fell up to 30 mm behind in the trachea with a
+    /// cost below τ). Centred on the prediction, the prior keeps the estimate moving where the
+    /// cues are silent and still yields where they speak.
     fn start(&mut self, cues: &PreparedCues) -> (Pose, Option<Pose>) {
         let Some(before) = self.before.filter(|_| self.params.motion_model) else {
             return (self.estimate, None);
@@ -368,15 +364,7 @@ impl<'m> Tracker<'m> {
         map.location_region(branch, &mut region);
         self.branches.clear();
         if self.params.use_centerline {
-            let mut around = Vec::new();
-            for &b in &region {
-                centerline_branches(map, b, &mut around);
-                for id in &around {
-                    if !self.branches.contains(id) {
-                        self.branches.push(*id);
-                    }
-                }
-            }
+            union_centerline_branches(map, region.iter().copied(), &mut self.branches);
         }
         let (positions, rolls) = (self.params.reinit_positions, self.params.reinit_rolls);
         let mut scored: Vec<(f64, usize, Pose)> =
