@@ -102,6 +102,16 @@ pub struct TrackerParams {
     /// re-initialisation (1..=9), spread evenly around each one's middle (the paper uses the
     /// voted branch's middle alone: 1). Default 3 (at 25, 50, 75 %).
     pub reinit_positions: usize,
+    /// Most distance between neighbouring re-initialisation positions along a branch, mm
+    /// (≥ 0 and finite; 0 = off): a branch longer than `reinit_positions` spacings gets one
+    /// position per spacing instead, each centred in an equal part of its whole length (at most
+    /// 24). Default 10: a refinement does not reach far along a straight tube's axis, where
+    /// relative depth hardly changes, and three positions along a 120-mm trachea lie 30 mm
+    /// apart. Measured on suite `paper10`, pansv2 over all ten patients (see
+    /// `docs/benchmarks.md`): SR-5 / SR-10 0.822 / 0.924 off, 0.827 / 0.928 at 10 mm;
+    /// patients 01 and 02 alone 0.836 / 0.932 off, 0.853 / 0.950 at 10 mm, 0.851 / 0.949 at
+    /// 20 mm.
+    pub reinit_spacing_mm: f64,
     /// Hypotheses (best by their starting cost) refined by Powell on re-initialisation
     /// (1..=`reinit_rolls · reinit_positions`). Default 2.
     pub reinit_refine: usize,
@@ -156,6 +166,7 @@ impl Default for TrackerParams {
             centerline_cap: 8.0,
             reinit_rolls: 8,
             reinit_positions: 3,
+            reinit_spacing_mm: 10.0,
             reinit_refine: 2,
             reinit_after_failures: 1,
             reinit_min_votes: 2,
@@ -293,6 +304,12 @@ impl TrackerParams {
             "1..=9",
         )?;
         check(
+            self.reinit_spacing_mm.is_finite() && self.reinit_spacing_mm >= 0.0,
+            "reinit_spacing_mm",
+            self.reinit_spacing_mm,
+            "a finite distance >= 0 mm (0 = off)",
+        )?;
+        check(
             self.reinit_refine >= 1
                 && self.reinit_refine <= self.reinit_rolls * self.reinit_positions,
             "reinit_refine",
@@ -306,6 +323,7 @@ impl TrackerParams {
             "1..=30",
         )?;
         weight("alpha_motion", self.alpha_motion)?;
+
         check(
             self.reinit_min_votes >= 1 && self.reinit_min_votes <= self.vote_window,
             "reinit_min_votes",
@@ -343,7 +361,7 @@ mod tests {
         let err = serde_json::from_str::<TrackerParams>(r#"{"taux": 0.5}"#).expect_err("unknown");
         assert!(err.to_string().contains("taux"), "{err}");
         type Spoil = fn(&mut TrackerParams);
-        let cases: [(&str, Spoil); 9] = [
+        let cases: [(&str, Spoil); 11] = [
             ("tau", |p| p.tau = f64::NAN),
             ("cost_width", |p| p.cost_width = 0),
             ("alpha_depth", |p| p.alpha_depth = -1.0),
@@ -353,6 +371,8 @@ mod tests {
             ("reinit_after_failures", |p| p.reinit_after_failures = 0),
             ("reinit_min_votes", |p| p.reinit_min_votes = 6),
             ("alpha_motion", |p| p.alpha_motion = f64::INFINITY),
+            ("reinit_spacing_mm", |p| p.reinit_spacing_mm = -1.0),
+            ("reinit_spacing_mm", |p| p.reinit_spacing_mm = f64::NAN),
         ];
         for (field, spoil) in cases {
             let mut p = TrackerParams::default();

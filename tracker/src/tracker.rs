@@ -21,7 +21,9 @@
 //!    and the view has recovered — this frame's detections name the window's winner and at
 //!    least `reinit_min_votes` frames of the window do — **re-initialises**: poses at
 //!    `reinit_positions` points along the voted branch's centerline (the paper takes its centre
-//!    only) and along each unnamed trunk below it ([`TrackerMap::location_region`]: a camera in
+//!    only; a branch longer than `reinit_positions` spacings of `reinit_spacing_mm` gets one
+//!    point per spacing, since a refinement does not reach far along a straight tube's axis)
+//!    and along each unnamed trunk below it ([`TrackerMap::location_region`]: a camera in
 //!    the stem shared by two segments sees only their landmarks, and is voted into the named
 //!    branch above), facing along it, at `reinit_rolls` rolls each, are scored once; the
 //!    `reinit_refine` best are refined by Powell;
@@ -72,6 +74,10 @@ pub enum TrackerError {
     #[error("initial pose is not finite: every rotation and translation component must be finite")]
     InitialPose,
 }
+
+/// Most re-initialisation positions along one centerline, however long: a bound on the work of
+/// one re-initialisation.
+const MAX_POSITIONS_PER_BRANCH: usize = 24;
 
 /// What the tracker says about one frame.
 #[derive(Clone, Debug)]
@@ -356,6 +362,19 @@ impl<'m> Tracker<'m> {
         best.map(|(_, b)| b).filter(|b| b.cost.is_finite())
     }
 
+    /// How many re-initialisation positions a centerline of `length_mm` gets when it is longer
+    /// than `reinit_positions` spacings of `reinit_spacing_mm`: one per spacing, each centred
+    /// in an equal part of the whole length (at most [`MAX_POSITIONS_PER_BRANCH`]); `None`: the
+    /// `reinit_positions` rule.
+    fn spaced_positions(&self, length_mm: f32) -> Option<usize> {
+        let spacing = self.params.reinit_spacing_mm;
+        if spacing <= 0.0 {
+            return None;
+        }
+        let n = (f64::from(length_mm) / spacing).ceil() as usize;
+        (n > self.params.reinit_positions).then_some(n.min(MAX_POSITIONS_PER_BRANCH))
+    }
+
     /// Re-initialisation hypotheses along `branch` and the unnamed trunks below it (see the
     /// module docs); the best refined one.
     fn reinitialise(&mut self, cues: &PreparedCues, branch: BranchId) -> Option<Found> {
@@ -370,11 +389,12 @@ impl<'m> Tracker<'m> {
         let mut scored: Vec<(f64, usize, Pose)> =
             Vec::with_capacity(region.len() * positions * rolls);
         for centerline in region.iter().filter_map(|&b| map.centerline(b)) {
-            for k in 0..positions {
-                let fraction = if positions == 1 {
-                    0.5
-                } else {
-                    0.25 + 0.5 * k as f32 / (positions - 1) as f32
+            let spaced = self.spaced_positions(centerline.length_mm());
+            for k in 0..spaced.unwrap_or(positions) {
+                let fraction = match spaced {
+                    Some(n) => (k as f32 + 0.5) / n as f32,
+                    None if positions == 1 => 0.5,
+                    None => 0.25 + 0.5 * k as f32 / (positions - 1) as f32,
                 };
                 let Some((eye_mm, tangent)) = centerline.at_fraction(fraction) else {
                     continue;

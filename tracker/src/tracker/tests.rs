@@ -471,3 +471,71 @@ fn a_camera_in_an_unnamed_trunk_is_recovered_by_reinitialisation() {
         m.named_parent(trunk.id).and_then(|p| m.branch_name(p))
     );
 }
+
+#[test]
+fn a_long_branch_gets_a_hypothesis_every_spacing() {
+    let params = TrackerParams {
+        reinit_positions: 3,
+        reinit_spacing_mm: 15.0,
+        ..TrackerParams::default()
+    };
+    let tracker =
+        Tracker::new(map(), &frame_camera(), &params, flight(2, 1.0, 0.0)[0]).expect("tracker");
+    // A branch up to three spacings long keeps the three positions of the paper-like rule.
+    assert_eq!(tracker.spaced_positions(45.0), None);
+    assert_eq!(tracker.spaced_positions(10.0), None);
+    assert_eq!(tracker.spaced_positions(45.1), Some(4));
+    assert_eq!(tracker.spaced_positions(110.0), Some(8));
+    assert_eq!(
+        tracker.spaced_positions(10_000.0),
+        Some(MAX_POSITIONS_PER_BRANCH)
+    );
+    let off = TrackerParams {
+        reinit_spacing_mm: 0.0,
+        ..params
+    };
+    let tracker =
+        Tracker::new(map(), &frame_camera(), &off, flight(2, 1.0, 0.0)[0]).expect("tracker");
+    assert_eq!(tracker.spaced_positions(110.0), None);
+}
+
+#[test]
+fn a_camera_near_the_carina_is_recovered_by_the_spaced_trachea_hypotheses() {
+    // The paper-like three positions at 25, 50 and 75 % of the test airway's 122-mm trachea
+    // leave its last quarter 15–30 mm from the nearest hypothesis, further than a refinement
+    // reaches along a straight tube's axis: from 90 % and 96 % they end 37–38 mm off (in a main
+    // bronchus). One position every `reinit_spacing_mm` (10 mm) ends within a millimetre.
+    let m = map();
+    let trachea = m
+        .centerline(m.branch_id("Trachea").expect("Trachea"))
+        .expect("centerline");
+    let camera = frame_camera();
+    let lmb = m.centerline(m.branch_id("LMB").expect("LMB")).expect("LMB");
+    let (far_mm, far_tangent) = lmb.at_fraction(0.5).expect("point");
+    let error_after_six_frames = |params: &TrackerParams, fraction: f32| {
+        let (eye_mm, tangent) = trachea.at_fraction(fraction).expect("point");
+        let truth = crate::cost::facing(eye_mm, tangent, 0.4).expect("pose");
+        let start = crate::cost::facing(far_mm, -far_tangent, 1.0).expect("pose");
+        let mut tracker = Tracker::new(m, &camera, params, start).expect("tracker");
+        let cues = perfect_cues(&camera, &truth);
+        let mut error_mm = f64::INFINITY;
+        for _ in 0..6 {
+            let est = tracker.track(Some(&cues));
+            error_mm = pose_error(&truth, &est.world_from_camera).0;
+        }
+        error_mm
+    };
+    let paper_like = TrackerParams {
+        reinit_spacing_mm: 0.0,
+        ..test_params()
+    };
+    for fraction in [0.9, 0.96] {
+        let spaced = error_after_six_frames(&test_params(), fraction);
+        let three = error_after_six_frames(&paper_like, fraction);
+        assert!(
+            spaced < 3.0 && three > 5.0,
+            "camera at {fraction} of the trachea: {spaced:.2} mm with the spacing, {three:.2} mm \
+             with three positions"
+        );
+    }
+}
