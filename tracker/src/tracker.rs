@@ -35,10 +35,10 @@
 //! and the cues.
 //!
 //! Figures (`cargo bench -p bronchosim-tracker --bench track`; 256×256 frames, perfect cues,
-//! 60-frame flight trachea → RMB → RIB, one thread, shared 2-vCPU machine at load ≈ 12): with
-//! the defaults (16×16 grid, 60 evaluations) 40 ms on-CPU per frame median (55 ms p95; wall
-//! 119 / 171 ms), 61.5 evaluations per frame, SR-5 1.0. The 20 ms target is not met; see
-//! `docs/benchmarks.md` for the grid/budget sweep and where the time goes.
+//! 60-frame flight trachea → RMB → RIB, one thread on the 2-vCPU AMD EPYC dev machine): with
+//! the defaults (16×16 grid, 60 evaluations) 11.5–13.2 ms wall per frame median (p95 14–16 ms),
+//! 61.7 evaluations per frame, SR-5 1.0: within the 20 ms target. See `docs/benchmarks.md` for
+//! the grid/budget sweep and where the time goes.
 
 use bronchosim::anatomy::BranchId;
 use bronchosim::camera::{Camera, CameraError};
