@@ -323,7 +323,6 @@ impl TrackerParams {
             "1..=30",
         )?;
         weight("alpha_motion", self.alpha_motion)?;
-
         check(
             self.reinit_min_votes >= 1 && self.reinit_min_votes <= self.vote_window,
             "reinit_min_votes",

@@ -502,8 +502,8 @@ fn a_long_branch_gets_a_hypothesis_every_spacing() {
 #[test]
 fn a_camera_near_the_carina_is_recovered_by_the_spaced_trachea_hypotheses() {
     // The paper-like three positions at 25, 50 and 75 % of the test airway's 122-mm trachea
-    // leave its last quarter 15–30 mm from the nearest hypothesis, further than a refinement
-    // reaches along a straight tube's axis: from 90 % and 96 % they end 37–38 mm off (in a main
+    // leave cameras at 90 % and 96 % 18 and 26 mm from the nearest hypothesis, further than a
+    // refinement reaches along a straight tube's axis: they end 37–38 mm off (in a main
     // bronchus). One position every `reinit_spacing_mm` (10 mm) ends within a millimetre.
     let m = map();
     let trachea = m
