@@ -46,6 +46,58 @@ fn plane_quadric(n: DVec3, d: f64, w: f64) -> Quadric {
     ]
 }
 
+/// The area-weighted quadric of a triangle's plane and its weight (twice its area), or `None`
+/// for a degenerate triangle.
+#[inline]
+fn triangle_quadric([a, b, c]: [DVec3; 3]) -> Option<(Quadric, f64)> {
+    let n = (b - a).cross(c - a);
+    let area2 = n.length();
+    if area2 <= 0.0 {
+        return None;
+    }
+    let n = n / area2;
+    Some((plane_quadric(n, -n.dot(a), area2), area2))
+}
+
+/// Each vertex's quadric and weight summed over `tris` in their order (indices into `pos_d`).
+fn local_quadrics(tris: &[[u32; 3]], pos_d: &[DVec3]) -> (Vec<Quadric>, Vec<f64>) {
+    let mut q = vec![[0.0f64; 10]; pos_d.len()];
+    let mut w = vec![0.0f64; pos_d.len()];
+    for t in tris {
+        if let Some((tq, area2)) = triangle_quadric(t.map(|i| pos_d[i as usize])) {
+            for &v in t {
+                add(&mut q[v as usize], &tq);
+                w[v as usize] += area2;
+            }
+        }
+    }
+    (q, w)
+}
+
+/// Adds every triangle's quadric to those of its seam (`shared`) vertices, in triangle order.
+fn add_seam_quadrics(
+    positions: &[Vec3],
+    tris: &[[u32; 3]],
+    shared: &[bool],
+    quadrics: &mut [Quadric],
+    weights: &mut [f64],
+) {
+    for t in tris {
+        if !t.iter().any(|&v| shared[v as usize]) {
+            continue;
+        }
+        let Some((q, area2)) = triangle_quadric(t.map(|i| positions[i as usize].as_dvec3())) else {
+            continue;
+        };
+        for &v in t {
+            if shared[v as usize] {
+                add(&mut quadrics[v as usize], &q);
+                weights[v as usize] += area2;
+            }
+        }
+    }
+}
+
 fn add(a: &mut Quadric, b: &Quadric) {
     for (x, y) in a.iter_mut().zip(b) {
         *x += *y;
@@ -90,43 +142,43 @@ pub(crate) fn simplify(
 ) -> (Vec<Vec3>, Vec<[u32; 3]>) {
     let nv = positions.len();
     let mut tris = triangles;
-    // Quadrics of the original surface, carried through both passes.
+    // Quadrics of the original surface, carried through both passes. The first pass's regions
+    // sum their own vertices' quadrics (every triangle of a vertex that is not on a seam lies in
+    // its region, in the same global order), so only the seam vertices are summed here, beside
+    // the regions; the sums are the ones one loop over all triangles would give, bit for bit.
     let mut quadrics = vec![[0.0f64; 10]; nv];
     let mut weights = vec![0.0f64; nv];
-    for t in &tris {
-        let [a, b, c] = t.map(|i| positions[i as usize].as_dvec3());
-        let n = (b - a).cross(c - a);
-        let area2 = n.length();
-        if area2 <= 0.0 {
-            continue;
-        }
-        let n = n / area2;
-        let q = plane_quadric(n, -n.dot(a), area2);
-        for &v in t {
-            add(&mut quadrics[v as usize], &q);
-            weights[v as usize] += area2;
-        }
-    }
     let mut alive = vec![true; nv];
     // Region-local vertex numbers; each free vertex belongs to one region, so the regions write
     // disjoint entries (and reset them when done).
     let local_of: Vec<AtomicU32> = (0..nv).map(|_| AtomicU32::new(u32::MAX)).collect();
-    for shift in [0.0, 0.5] {
+    for (pass, shift) in [0.0, 0.5].into_iter().enumerate() {
         let (regions, shared) = region_groups(&positions, &tris, settings.region_mm, shift);
-        let ctx = Context {
-            positions: &positions,
-            quadrics: &quadrics,
-            weights: &weights,
-            tolerance_mm,
-            tris: &tris,
-            shared: &shared,
-            local_of: &local_of,
-            settings,
+        let first = pass == 0;
+        let run_regions = |quadrics: Option<(&[Quadric], &[f64])>| -> Vec<RegionOut> {
+            let ctx = Context {
+                positions: &positions,
+                quadrics,
+                tolerance_mm,
+                tris: &tris,
+                shared: &shared,
+                local_of: &local_of,
+                settings,
+            };
+            regions
+                .par_iter()
+                .map(|g| simplify_region(&ctx, g))
+                .collect()
         };
-        let outs: Vec<RegionOut> = regions
-            .par_iter()
-            .map(|g| simplify_region(&ctx, g))
-            .collect();
+        let outs = if first {
+            let (outs, ()) = rayon::join(
+                || run_regions(None),
+                || add_seam_quadrics(&positions, &tris, &shared, &mut quadrics, &mut weights),
+            );
+            outs
+        } else {
+            run_regions(Some((&quadrics, &weights)))
+        };
         let mut next = Vec::with_capacity(tris.len());
         for out in outs {
             next.extend(out.tris);
@@ -166,22 +218,43 @@ struct Region {
     frozen_global: Vec<u32>,
 }
 
-/// Groups triangles by the region holding their centroid, in region key order; also returns
-/// which vertices are used by more than one region.
+/// Groups triangles by the region holding their centroid, in region key order (x, then y, then
+/// z) and triangle order within a region; also returns which vertices are used by more than one
+/// region.
 fn region_groups(
     positions: &[Vec3],
     tris: &[[u32; 3]],
     region_mm: f32,
     shift: f32,
 ) -> (Vec<Region>, Vec<bool>) {
-    let key = |t: &[u32; 3]| -> u64 {
-        let c =
-            (positions[t[0] as usize] + positions[t[1] as usize] + positions[t[2] as usize]) / 3.0;
-        let r = (c / region_mm + Vec3::splat(shift)).floor();
-        let f = |v: f32| ((v as i64) + (1 << 20)) as u64 & 0x1f_ffff;
-        (f(r.x) << 42) | (f(r.y) << 21) | f(r.z)
-    };
-    let keys: Vec<u64> = tris.par_iter().map(key).collect();
+    if tris.is_empty() {
+        return (Vec::new(), vec![false; positions.len()]);
+    }
+    // The regions' span, from the vertices' box widened by one region each way: a centroid's
+    // rounding cannot take it further.
+    let (lo_mm, hi_mm) = positions
+        .par_iter()
+        .fold(
+            || (Vec3::MAX, Vec3::MIN),
+            |(lo, hi), &p| (lo.min(p), hi.max(p)),
+        )
+        .reduce(
+            || (Vec3::MAX, Vec3::MIN),
+            |(a, b), (c, d)| (a.min(c), b.max(d)),
+        );
+    let cell = |c: Vec3| (c / region_mm + Vec3::splat(shift)).floor().as_ivec3();
+    let lo = cell(lo_mm) - 1;
+    let dims = (cell(hi_mm) + 1 - lo).as_i64vec3() + 1;
+    let (dy, dz) = (dims.y as u64, dims.z as u64);
+    let keys: Vec<u64> = tris
+        .par_iter()
+        .map(|t| {
+            let c = (positions[t[0] as usize] + positions[t[1] as usize] + positions[t[2] as usize])
+                / 3.0;
+            let r = (cell(c) - lo).as_u64vec3();
+            (r.x * dy + r.y) * dz + r.z
+        })
+        .collect();
     const UNSET: u64 = u64::MAX - 1;
     let mut vregion = vec![UNSET; positions.len()];
     for (t, &k) in tris.iter().zip(&keys) {
@@ -195,42 +268,66 @@ fn region_groups(
         }
     }
     let shared: Vec<bool> = vregion.iter().map(|&r| r == u64::MAX).collect();
-    let mut order: Vec<(u64, u32)> = keys
-        .iter()
-        .enumerate()
-        .map(|(t, &k)| (k, t as u32))
+    drop(vregion);
+    let order = sort_by_key(&keys, (dims.x * dims.y * dims.z) as u64);
+    // Region boundaries in `order`, then each region's frozen vertices, in parallel.
+    let mut starts: Vec<usize> = (0..order.len())
+        .filter(|&i| i == 0 || keys[order[i] as usize] != keys[order[i - 1] as usize])
         .collect();
-    order.par_sort_unstable();
-    let mut groups = Vec::new();
-    let mut i = 0;
-    while i < order.len() {
-        let k = order[i].0;
-        let mut j = i;
-        while j < order.len() && order[j].0 == k {
-            j += 1;
-        }
-        let members: Vec<u32> = order[i..j].iter().map(|e| e.1).collect();
-        let mut frozen: Vec<u32> = members
-            .iter()
-            .flat_map(|&t| tris[t as usize])
-            .filter(|&v| shared[v as usize])
-            .collect();
-        frozen.sort_unstable();
-        frozen.dedup();
-        groups.push(Region {
-            tris: members,
-            frozen_global: frozen,
-        });
-        i = j;
-    }
+    starts.push(order.len());
+    let groups = starts
+        .par_windows(2)
+        .map(|w| {
+            let members = order[w[0]..w[1]].to_vec();
+            let mut frozen: Vec<u32> = members
+                .iter()
+                .flat_map(|&t| tris[t as usize])
+                .filter(|&v| shared[v as usize])
+                .collect();
+            frozen.sort_unstable();
+            frozen.dedup();
+            Region {
+                tris: members,
+                frozen_global: frozen,
+            }
+        })
+        .collect();
     (groups, shared)
+}
+
+/// The indices `0..keys.len()` sorted by `(keys[i], i)`, where every key is below `key_count`:
+/// a counting sort when the key range is not much larger than the list (always, for a mesh:
+/// the regions span the airway's box), a comparison sort otherwise.
+fn sort_by_key(keys: &[u64], key_count: u64) -> Vec<u32> {
+    if key_count <= (4 * keys.len() as u64).max(1 << 16) {
+        let mut start = vec![0u32; key_count as usize + 1];
+        for &k in keys {
+            start[k as usize + 1] += 1;
+        }
+        for i in 1..start.len() {
+            start[i] += start[i - 1];
+        }
+        let mut order = vec![0u32; keys.len()];
+        for (i, &k) in keys.iter().enumerate() {
+            let slot = &mut start[k as usize];
+            order[*slot as usize] = i as u32;
+            *slot += 1;
+        }
+        order
+    } else {
+        let mut pairs: Vec<(u64, u32)> =
+            keys.iter().enumerate().map(|(i, &k)| (k, i as u32)).collect();
+        pairs.par_sort_unstable();
+        pairs.into_iter().map(|(_, i)| i).collect()
+    }
 }
 
 /// The shared, read-only state of one simplification pass.
 struct Context<'a> {
     positions: &'a [Vec3],
-    quadrics: &'a [Quadric],
-    weights: &'a [f64],
+    /// The quadrics and their weights of every live vertex; `None` in the first pass, whose
+    /// regions sum their free vertices' own.
+    quadrics: Option<(&'a [Quadric], &'a [f64])>,
     tolerance_mm: &'a [f32],
     tris: &'a [[u32; 3]],
     shared: &'a [bool],
@@ -244,7 +341,8 @@ struct RegionOut {
     tris: Vec<[u32; 3]>,
     /// Global ids of the vertices collapsed away.
     removed: Vec<u32>,
-    /// Accumulated quadrics of the vertices that absorbed others.
+    /// Accumulated quadrics of the vertices that absorbed others (in the first pass, of every
+    /// free survivor).
     merged: Vec<(u32, Quadric, f64)>,
 }
 
@@ -288,8 +386,14 @@ fn simplify_region(ctx: &Context<'_>, region: &Region) -> RegionOut {
     let n = global.len();
     let pos: Vec<Vec3> = global.iter().map(|&g| ctx.positions[g as usize]).collect();
     let pos_d: Vec<DVec3> = pos.iter().map(|p| p.as_dvec3()).collect();
-    let mut q: Vec<Quadric> = global.iter().map(|&g| ctx.quadrics[g as usize]).collect();
-    let mut w: Vec<f64> = global.iter().map(|&g| ctx.weights[g as usize]).collect();
+    let (mut q, mut w): (Vec<Quadric>, Vec<f64>) = match ctx.quadrics {
+        Some((quadrics, weights)) => (
+            global.iter().map(|&g| quadrics[g as usize]).collect(),
+            global.iter().map(|&g| weights[g as usize]).collect(),
+        ),
+        // Complete for the free vertices; the frozen ones' partial sums are never read.
+        None => local_quadrics(&tris, &pos_d),
+    };
     // Each vertex's own quadric error at its own position (vertices never move).
     let mut own: Vec<f64> = (0..n).map(|v| eval(&q[v], pos_d[v])).collect();
     let tol2: Vec<f64> = global
@@ -369,6 +473,7 @@ fn simplify_region(ctx: &Context<'_>, region: &Region) -> RegionOut {
             }
             cands.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
             let mut done = None;
+            let mut fan_shape: Option<(Vec3, f32)> = None;
             for &(_, u) in cands.iter().take(2) {
                 let u = u as usize;
                 if fan_len[u] as usize + len_v > FAN + 4 {
@@ -384,15 +489,17 @@ fn simplify_region(ctx: &Context<'_>, region: &Region) -> RegionOut {
                 }
                 let fan_v = &fan[v * FAN..v * FAN + len_v];
                 let p_to = pos[u];
-                let mut around = Vec3::ZERO;
-                let mut worst_old = 1.0f32;
-                for &t in fan_v {
-                    let [a, b, c] = tris[t as usize].map(|i| pos[i as usize]);
-                    around += (b - a).cross(c - a);
-                    worst_old = worst_old.min(quality(a, b, c));
-                }
-                let around = around.normalize_or_zero();
-                let min_quality = worst_old.min(0.15);
+                // The fan's mean normal and worst quality, shared by both candidates.
+                let (around, min_quality) = *fan_shape.get_or_insert_with(|| {
+                    let mut around = Vec3::ZERO;
+                    let mut worst_old = 1.0f32;
+                    for &t in fan_v {
+                        let [a, b, c] = tris[t as usize].map(|i| pos[i as usize]);
+                        around += (b - a).cross(c - a);
+                        worst_old = worst_old.min(quality(a, b, c));
+                    }
+                    (around.normalize_or_zero(), worst_old.min(0.15))
+                });
                 let ok = fan_v.iter().all(|&t| {
                     let tri = tris[t as usize];
                     if tri.contains(&(u as u32)) {
@@ -480,13 +587,152 @@ fn simplify_region(ctx: &Context<'_>, region: &Region) -> RegionOut {
         .filter(|(_, a)| **a)
         .map(|(t, _)| t.map(|v| global[v as usize]))
         .collect();
+    // The first pass hands back every free survivor's quadric: no one else has it.
+    let all_free = ctx.quadrics.is_none();
     let merged = (0..n)
-        .filter(|&v| touched[v] && alive[v])
+        .filter(|&v| alive[v] && (touched[v] || (all_free && v >= n_frozen)))
         .map(|v| (global[v], q[v], w[v]))
         .collect();
     RegionOut {
         tris: out_tris,
         removed,
         merged,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// A closed UV sphere of `radius_mm`: `rings` latitude bands, `sectors` around.
+    fn sphere(radius_mm: f32, rings: u32, sectors: u32) -> (Vec<Vec3>, Vec<[u32; 3]>) {
+        let mut positions = vec![Vec3::new(0.0, 0.0, radius_mm)];
+        for i in 1..rings {
+            let theta = std::f32::consts::PI * i as f32 / rings as f32;
+            for j in 0..sectors {
+                let phi = std::f32::consts::TAU * j as f32 / sectors as f32;
+                positions.push(
+                    radius_mm
+                        * Vec3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()),
+                );
+            }
+        }
+        positions.push(Vec3::new(0.0, 0.0, -radius_mm));
+        let south = positions.len() as u32 - 1;
+        let at = |i: u32, j: u32| 1 + (i - 1) * sectors + j % sectors;
+        let mut tris = Vec::new();
+        for j in 0..sectors {
+            tris.push([0, at(1, j), at(1, j + 1)]);
+            tris.push([south, at(rings - 1, j + 1), at(rings - 1, j)]);
+        }
+        for i in 1..rings - 1 {
+            for j in 0..sectors {
+                tris.push([at(i, j), at(i + 1, j), at(i + 1, j + 1)]);
+                tris.push([at(i, j), at(i + 1, j + 1), at(i, j + 1)]);
+            }
+        }
+        (positions, tris)
+    }
+
+    #[test]
+    fn region_and_seam_quadrics_equal_one_sum_over_all_triangles_bit_for_bit() {
+        let (positions, tris) = sphere(10.0, 40, 60);
+        let pos_d: Vec<DVec3> = positions.iter().map(|p| p.as_dvec3()).collect();
+        let (reference_q, reference_w) = local_quadrics(&tris, &pos_d);
+        let (regions, shared) = region_groups(&positions, &tris, 3.0, 0.0);
+        assert!(regions.len() > 20, "{} regions", regions.len());
+        let mut q = vec![[0.0f64; 10]; positions.len()];
+        let mut w = vec![0.0f64; positions.len()];
+        add_seam_quadrics(&positions, &tris, &shared, &mut q, &mut w);
+        let mut seen = vec![false; positions.len()];
+        for region in &regions {
+            // The region's own numbering, as `simplify_region` makes it.
+            let mut global: Vec<u32> = Vec::new();
+            let mut local = std::collections::BTreeMap::new();
+            let local_tris: Vec<[u32; 3]> = region
+                .tris
+                .iter()
+                .map(|&t| {
+                    tris[t as usize].map(|g| {
+                        *local.entry(g).or_insert_with(|| {
+                            global.push(g);
+                            global.len() as u32 - 1
+                        })
+                    })
+                })
+                .collect();
+            let local_pos: Vec<DVec3> = global.iter().map(|&g| pos_d[g as usize]).collect();
+            let (lq, lw) = local_quadrics(&local_tris, &local_pos);
+            for (l, &g) in global.iter().enumerate() {
+                if !shared[g as usize] {
+                    assert!(!seen[g as usize], "vertex {g} is free in two regions");
+                    seen[g as usize] = true;
+                    q[g as usize] = lq[l];
+                    w[g as usize] = lw[l];
+                }
+            }
+        }
+        for v in 0..positions.len() {
+            assert!(seen[v] || shared[v], "vertex {v} in no region");
+            let bits = |x: &[f64]| x.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&q[v]), bits(&reference_q[v]), "quadric of vertex {v}");
+            assert_eq!(w[v].to_bits(), reference_w[v].to_bits(), "weight of vertex {v}");
+        }
+    }
+
+    #[test]
+    fn regions_list_every_triangle_once_in_key_then_index_order() {
+        let (positions, tris) = sphere(10.0, 30, 45);
+        for shift in [0.0, 0.5] {
+            let (regions, shared) = region_groups(&positions, &tris, 2.5, shift);
+            let key = |t: u32| {
+                let [a, b, c] = tris[t as usize].map(|i| positions[i as usize]);
+                let r = ((a + b + c) / 3.0 / 2.5 + Vec3::splat(shift)).floor();
+                (r.x as i32, r.y as i32, r.z as i32)
+            };
+            let mut all: Vec<u32> = regions.iter().flat_map(|r| r.tris.iter().copied()).collect();
+            let mut expected: Vec<u32> = (0..tris.len() as u32).collect();
+            expected.sort_by_key(|&t| (key(t), t));
+            assert_eq!(all, expected);
+            all.sort_unstable();
+            all.dedup();
+            assert_eq!(all.len(), tris.len());
+            for region in &regions {
+                let k = key(region.tris[0]);
+                assert!(region.tris.iter().all(|&t| key(t) == k));
+                for &v in &region.frozen_global {
+                    assert!(shared[v as usize]);
+                }
+            }
+            // A vertex is shared exactly when its triangles lie in more than one region.
+            let mut first_key = vec![None; positions.len()];
+            let mut multi = vec![false; positions.len()];
+            for t in 0..tris.len() as u32 {
+                for &v in &tris[t as usize] {
+                    match first_key[v as usize] {
+                        None => first_key[v as usize] = Some(key(t)),
+                        Some(k) if k != key(t) => multi[v as usize] = true,
+                        _ => {}
+                    }
+                }
+            }
+            assert_eq!(shared, multi);
+        }
+    }
+
+    #[test]
+    fn the_counting_sort_equals_the_comparison_sort() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for (n, key_count) in [(0usize, 1u64), (1, 1), (1_000, 10), (5_000, 70_000), (3, 9)] {
+            let keys: Vec<u64> = (0..n).map(|_| rng.random_range(0..key_count)).collect();
+            let counted = sort_by_key(&keys, key_count);
+            // A key range far above the list's length takes the comparison sort.
+            let compared = sort_by_key(&keys, u64::MAX / 2);
+            let mut expected: Vec<u32> = (0..n as u32).collect();
+            expected.sort_by_key(|&i| (keys[i as usize], i));
+            assert_eq!(counted, expected);
+            assert_eq!(compared, expected);
+        }
     }
 }
