@@ -249,8 +249,9 @@ fn region_groups(
     let keys: Vec<u64> = tris
         .par_iter()
         .map(|t| {
-            let c = (positions[t[0] as usize] + positions[t[1] as usize] + positions[t[2] as usize])
-                / 3.0;
+            let c =
+                (positions[t[0] as usize] + positions[t[1] as usize] + positions[t[2] as usize])
+                    / 3.0;
             let r = (cell(c) - lo).as_u64vec3();
             (r.x * dy + r.y) * dz + r.z
         })
@@ -315,8 +316,11 @@ fn sort_by_key(keys: &[u64], key_count: u64) -> Vec<u32> {
         }
         order
     } else {
-        let mut pairs: Vec<(u64, u32)> =
-            keys.iter().enumerate().map(|(i, &k)| (k, i as u32)).collect();
+        let mut pairs: Vec<(u64, u32)> = keys
+            .iter()
+            .enumerate()
+            .map(|(i, &k)| (k, i as u32))
+            .collect();
         pairs.par_sort_unstable();
         pairs.into_iter().map(|(_, i)| i).collect()
     }
@@ -614,7 +618,11 @@ mod tests {
                 let phi = std::f32::consts::TAU * j as f32 / sectors as f32;
                 positions.push(
                     radius_mm
-                        * Vec3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()),
+                        * Vec3::new(
+                            theta.sin() * phi.cos(),
+                            theta.sin() * phi.sin(),
+                            theta.cos(),
+                        ),
                 );
             }
         }
@@ -677,7 +685,11 @@ mod tests {
             assert!(seen[v] || shared[v], "vertex {v} in no region");
             let bits = |x: &[f64]| x.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&q[v]), bits(&reference_q[v]), "quadric of vertex {v}");
-            assert_eq!(w[v].to_bits(), reference_w[v].to_bits(), "weight of vertex {v}");
+            assert_eq!(
+                w[v].to_bits(),
+                reference_w[v].to_bits(),
+                "weight of vertex {v}"
+            );
         }
     }
 
@@ -691,7 +703,10 @@ mod tests {
                 let r = ((a + b + c) / 3.0 / 2.5 + Vec3::splat(shift)).floor();
                 (r.x as i32, r.y as i32, r.z as i32)
             };
-            let mut all: Vec<u32> = regions.iter().flat_map(|r| r.tris.iter().copied()).collect();
+            let mut all: Vec<u32> = regions
+                .iter()
+                .flat_map(|r| r.tris.iter().copied())
+                .collect();
             let mut expected: Vec<u32> = (0..tris.len() as u32).collect();
             expected.sort_by_key(|&t| (key(t), t));
             assert_eq!(all, expected);
