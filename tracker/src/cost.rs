@@ -9,7 +9,11 @@
 //!   value and a wall hit in the render) count; NCC is invariant to the unknown scale and shift
 //!   of relative depth. When fewer than [`MIN_OVERLAP`] of the cue's valid cells overlap a hit
 //!   (a candidate outside the lumen seeing nothing), or either side is flat, the term is 2 (the
-//!   worst), so such candidates never win.
+//!   worst), so such candidates never win. The correlation is weighted: a cell whose cue
+//!   varies inside it as much as `depth_cell_spread` times the spread of the cell means over
+//!   the frame counts half (`1 / (1 + (s / (k · S))²)`), because its box mean and the one ray
+//!   rendered through its centre disagree at every pose (the far lumen's edge). Spread 0 gives
+//!   the paper's plain NCC.
 //! - **Landmarks** (range 0..~1): the paper's score-weighted mean L2 distance between detected
 //!   and expected positions, over detections with score ≥ `min_landmark_score` whose branch the
 //!   map knows, in units of the frame's image diagonal so the weights do not depend on the
@@ -83,6 +87,9 @@ pub struct PreparedCues {
     /// Cue on the cost grid, row-major; NaN where the cell had no finite cue value. Empty when
     /// there is no usable depth cue.
     grid: Vec<f32>,
+    /// Each cell's weight in the depth correlation (`TrackerParams::depth_cell_spread`), the
+    /// grid's length.
+    weights: Vec<f64>,
     kind: Option<DepthKind>,
     valid_cells: usize,
     detections: Vec<Detection>,
@@ -154,6 +161,7 @@ impl CostModel {
             let (cw, ch) = (cue.width as usize, cue.height as usize);
             if cw > 0 && ch > 0 && cue.values.len() == cw * ch {
                 let mut sum = vec![0.0f64; gw * gh];
+                let mut sum_sq = vec![0.0f64; gw * gh];
                 let mut count = vec![0u32; gw * gh];
                 for j in 0..ch {
                     // Cell of the pixel centre: floor((j + 0.5) · gh / ch), exact in integers.
@@ -163,6 +171,7 @@ impl CostModel {
                         if v.is_finite() {
                             let gi = ((2 * i + 1) * gw) / (2 * cw);
                             sum[gj * gw + gi] += f64::from(v);
+                            sum_sq[gj * gw + gi] += f64::from(v) * f64::from(v);
                             count[gj * gw + gi] += 1;
                         }
                     }
@@ -178,6 +187,7 @@ impl CostModel {
                         }
                     })
                     .collect();
+                out.weights = cell_weights(&sum, &sum_sq, &count, params.depth_cell_spread);
                 out.valid_cells = count.iter().filter(|&&c| c > 0).count();
                 if out.valid_cells as f64 >= MIN_CUE_COVERAGE * (gw * gh) as f64 {
                     out.kind = Some(cue.kind);
@@ -255,8 +265,10 @@ impl CostModel {
         {
             return 2.0;
         }
-        let (mut n, mut sc, mut sr, mut scc, mut srr, mut scr) = (0usize, 0.0, 0.0, 0.0, 0.0, 0.0);
-        for (&c, &z) in cues.grid.iter().zip(&self.depth_mm) {
+        // Weighted sums; with every weight 1 (`depth_cell_spread` 0) they are the plain ones.
+        let mut n = 0usize;
+        let (mut sw, mut sc, mut sr, mut scc, mut srr, mut scr) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for ((&c, &z), &w) in cues.grid.iter().zip(&self.depth_mm).zip(&cues.weights) {
             if !(c.is_finite() && z > 0.0) {
                 continue;
             }
@@ -266,16 +278,17 @@ impl CostModel {
                 DepthKind::Disparity => 1.0 / f64::from(z),
             };
             n += 1;
-            sc += c;
-            sr += r;
-            scc += c * c;
-            srr += r * r;
-            scr += c * r;
+            sw += w;
+            sc += w * c;
+            sr += w * r;
+            scc += w * c * c;
+            srr += w * r * r;
+            scr += w * c * r;
         }
-        if (n as f64) < MIN_OVERLAP * cues.valid_cells as f64 || n < 2 {
+        if (n as f64) < MIN_OVERLAP * cues.valid_cells as f64 || n < 2 || sw <= 0.0 {
             return 2.0;
         }
-        let nf = n as f64;
+        let nf = sw;
         let cov = scr - sc * sr / nf;
         let var_c = scc - sc * sc / nf;
         let var_r = srr - sr * sr / nf;
@@ -361,6 +374,36 @@ impl CostModel {
     }
 }
 
+/// Each grid cell's weight in the depth correlation from the cue's per-cell sums (`sum`,
+/// `sum_sq` over `count` pixels): `1 / (1 + (s / (spread · S))²)`, `s` the cue's standard
+/// deviation inside the cell and `S` that of the valid cells' means; 1 everywhere when `spread`
+/// is 0 or the means do not vary. Cells without a pixel get 1 (they are skipped anyway).
+fn cell_weights(sum: &[f64], sum_sq: &[f64], count: &[u32], spread: f64) -> Vec<f64> {
+    let means: Vec<Option<f64>> = sum
+        .iter()
+        .zip(count)
+        .map(|(&s, &c)| (c > 0).then(|| s / f64::from(c)))
+        .collect();
+    let valid: Vec<f64> = means.iter().flatten().copied().collect();
+    let n = valid.len() as f64;
+    let frame_mean = valid.iter().sum::<f64>() / n.max(1.0);
+    let frame_sd =
+        (valid.iter().map(|m| (m - frame_mean).powi(2)).sum::<f64>() / n.max(1.0)).sqrt();
+    let weigh = spread > 0.0 && frame_sd > 0.0;
+    means
+        .iter()
+        .zip(sum_sq)
+        .zip(count)
+        .map(|((mean, &sq), &c)| match mean {
+            Some(m) if weigh => {
+                let relative_sd = (sq / f64::from(c) - m * m).max(0.0).sqrt() / frame_sd;
+                1.0 / (1.0 + (relative_sd / spread).powi(2))
+            }
+            _ => 1.0,
+        })
+        .collect()
+}
+
 /// The centerline term for `pose` over the candidate `branches` (the best of them), `None`
 /// when none has a segment.
 fn centerline_term(
@@ -438,4 +481,73 @@ pub fn facing(eye_mm: Vec3, forward: Vec3, roll_rad: f32) -> Option<Pose> {
     let base = Pose::looking(eye_mm, forward, reference)?;
     let roll = glam::Quat::from_rotation_z(roll_rad);
     Some(Pose::new(base.rotation * roll, eye_mm))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testkit::{flight, map, perfect_cues};
+
+    #[test]
+    fn a_cell_that_varies_like_the_frame_counts_half() {
+        // Three cells: uniform at 10, uniform at 30, and pixels 0 and 40 (mean 20, sd 20).
+        // The means 10, 30, 20 have a standard deviation of sqrt(200/3).
+        let sum = [20.0, 60.0, 40.0];
+        let sum_sq = [200.0, 1800.0, 1600.0];
+        let count = [2, 2, 2];
+        let frame_sd = (200.0f64 / 3.0).sqrt();
+        let spread = 20.0 / frame_sd;
+        let w = cell_weights(&sum, &sum_sq, &count, spread);
+        assert_eq!(w[0], 1.0);
+        assert_eq!(w[1], 1.0);
+        assert!((w[2] - 0.5).abs() < 1e-12, "{w:?}");
+        // Twice the spread: (1/2)² → 1/(1 + 1/4).
+        let w = cell_weights(&sum, &sum_sq, &count, 2.0 * spread);
+        assert!((w[2] - 0.8).abs() < 1e-12, "{w:?}");
+        // Off, and an empty cell.
+        assert_eq!(cell_weights(&sum, &sum_sq, &count, 0.0), vec![1.0; 3]);
+        assert_eq!(cell_weights(&[0.0], &[0.0], &[0], 1.0), vec![1.0]);
+    }
+
+    #[test]
+    fn spread_zero_is_the_plain_ncc_and_weighting_keeps_the_truth_cheapest() {
+        let camera = Camera::default_bronchoscope();
+        let poses = flight(12, 1.5, 0.0);
+        let truth = poses[6];
+        let cues = perfect_cues(&camera, &truth);
+        let plain_params = TrackerParams {
+            depth_cell_spread: 0.0,
+            ..TrackerParams::default()
+        };
+        let weighted_params = TrackerParams::default();
+        assert!(weighted_params.depth_cell_spread > 0.0);
+        for params in [&plain_params, &weighted_params] {
+            let mut model = CostModel::new(&camera, params).expect("valid camera");
+            let prepared = model.prepare(map(), params, &cues);
+            let at_truth = model.depth_term(map(), &prepared, DepthKind::Relative, &truth);
+            for other in [poses[3], poses[9]] {
+                let off = model.depth_term(map(), &prepared, DepthKind::Relative, &other);
+                assert!(at_truth < off, "{at_truth} against {off}");
+            }
+        }
+        // The plain correlation, written out, equals the term with every weight 1.
+        let mut model = CostModel::new(&camera, &plain_params).expect("valid camera");
+        let prepared = model.prepare(map(), &plain_params, &cues);
+        assert!(prepared.weights.iter().all(|&w| w == 1.0));
+        let term = model.depth_term(map(), &prepared, DepthKind::Relative, &poses[4]);
+        let (c, r): (Vec<f64>, Vec<f64>) = prepared
+            .grid
+            .iter()
+            .zip(&model.depth_mm)
+            .filter(|(c, z)| c.is_finite() && **z > 0.0)
+            .map(|(&c, &z)| (f64::from(c), f64::from(z)))
+            .unzip();
+        let n = c.len() as f64;
+        let (mc, mr) = (c.iter().sum::<f64>() / n, r.iter().sum::<f64>() / n);
+        let cov: f64 = c.iter().zip(&r).map(|(a, b)| (a - mc) * (b - mr)).sum();
+        let vc: f64 = c.iter().map(|a| (a - mc).powi(2)).sum();
+        let vr: f64 = r.iter().map(|b| (b - mr).powi(2)).sum();
+        let expected = 1.0 - cov / (vc * vr).sqrt();
+        assert!((term - expected).abs() < 1e-9, "{term} against {expected}");
+    }
 }

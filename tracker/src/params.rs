@@ -49,6 +49,20 @@ pub struct TrackerParams {
     pub cost_width: u32,
     /// Rows of that grid (1..=256). Default 16.
     pub cost_height: u32,
+    /// How much a grid cell whose depth cue varies inside it counts in the depth correlation
+    /// (≥ 0 and finite; 0 = every cell counts fully, the paper's plain NCC). A cell weighs
+    /// `1 / (1 + (s / (depth_cell_spread · S))²)`, `s` the cue's standard deviation over the
+    /// cell's pixels and `S` that of the cell means over the frame, so a cell whose inside
+    /// varies as much as `depth_cell_spread` times the whole frame's spread counts half. Why:
+    /// the cue enters as each cell's box mean, the candidate's render as one ray through the
+    /// cell's centre. Where a cell straddles the edge of the far lumen the two disagree at any
+    /// pose, and which side the ray falls on flips with small pose changes; those cells then
+    /// decide the correlation, and an estimate lagging behind the scope in the trachea fits
+    /// them as well as the truth. Default 0.5: on suite `paper10` (pansv2) 0.5, 0.7, 1 and 1.5
+    /// gave SR-5 / SR-10 0.848 / 0.936, 0.847 / 0.935, 0.849 / 0.940 and 0.848 / 0.942, against
+    /// 0.827 / 0.928 unweighted; of those, 0.5 alone holds every bound of suite `ci` (1 leaves
+    /// `onnx-depth` at SR-5 0.847). See `docs/benchmarks.md`, session 12.
+    pub depth_cell_spread: f64,
     /// Frames over which landmark detections vote for the branch-level location (1..=100).
     /// Default 5.
     pub vote_window: usize,
@@ -153,6 +167,7 @@ impl Default for TrackerParams {
             tau: 0.35,
             cost_width: 16,
             cost_height: 16,
+            depth_cell_spread: 0.5,
             vote_window: 5,
             min_landmark_score: 0.5,
             max_evaluations: 60,
@@ -236,6 +251,12 @@ impl TrackerParams {
             "cost_height",
             self.cost_height,
             "1..=256 pixels",
+        )?;
+        check(
+            self.depth_cell_spread.is_finite() && self.depth_cell_spread >= 0.0,
+            "depth_cell_spread",
+            self.depth_cell_spread,
+            "a finite value >= 0 (0 = plain NCC)",
         )?;
         check(
             (1..=100).contains(&self.vote_window),
