@@ -2,9 +2,11 @@
 //!
 //! - **Depth**, `1 − NCC(z, z̄(s))` (range 0..2): the candidate's view is rendered by the CPU
 //!   fast path ([`DepthRenderer`]) at a small grid (`cost_width × cost_height`) and correlated
-//!   with the depth cue resampled to the same grid. The cue is box-averaged: every cue pixel
-//!   whose centre falls in a grid cell's footprint (the same normalised image area) counts,
-//!   holes (non-finite values) left out, so network noise averages away. A [`DepthKind::Disparity`]
+//!   with the depth cue resampled to the same grid. The cue is box-averaged over the central
+//!   `depth_cue_box` of each grid cell's footprint (the same normalised image area; every cue
+//!   pixel whose centre falls in that box counts, holes left out), so network noise averages
+//!   away while the value stays the one nearest the ray the render casts through the cell's
+//!   centre; a cell whose box holds no finite pixel takes its whole footprint's mean. A [`DepthKind::Disparity`]
 //!   cue is compared with `1/z` of the render. Only cells that are valid in both (a finite cue
 //!   value and a wall hit in the render) count; NCC is invariant to the unknown scale and shift
 //!   of relative depth. When fewer than [`MIN_OVERLAP`] of the cue's valid cells overlap a hit
@@ -163,25 +165,38 @@ impl CostModel {
                 let mut sum = vec![0.0f64; gw * gh];
                 let mut sum_sq = vec![0.0f64; gw * gh];
                 let mut count = vec![0u32; gw * gh];
+                let mut box_sum = vec![0.0f64; gw * gh];
+                let mut box_count = vec![0u32; gw * gh];
+                // Cell of a pixel centre, floor((p + 0.5) · cells / pixels), exact in integers,
+                // and whether that centre lies in the cell's central box.
+                let place = |p: usize, pixels: usize, cells: usize| {
+                    let cell = ((2 * p + 1) * cells) / (2 * pixels);
+                    let offset = (p as f64 + 0.5) * cells as f64 / pixels as f64 - cell as f64;
+                    (cell, (offset - 0.5).abs() <= 0.5 * params.depth_cue_box)
+                };
+                let columns: Vec<(usize, bool)> = (0..cw).map(|i| place(i, cw, gw)).collect();
                 for j in 0..ch {
-                    // Cell of the pixel centre: floor((j + 0.5) · gh / ch), exact in integers.
-                    let gj = ((2 * j + 1) * gh) / (2 * ch);
-                    for i in 0..cw {
+                    let (gj, row_central) = place(j, ch, gh);
+                    for (i, &(gi, column_central)) in columns.iter().enumerate() {
                         let v = cue.values[j * cw + i];
                         if v.is_finite() {
-                            let gi = ((2 * i + 1) * gw) / (2 * cw);
-                            sum[gj * gw + gi] += f64::from(v);
-                            sum_sq[gj * gw + gi] += f64::from(v) * f64::from(v);
-                            count[gj * gw + gi] += 1;
+                            let k = gj * gw + gi;
+                            sum[k] += f64::from(v);
+                            sum_sq[k] += f64::from(v) * f64::from(v);
+                            count[k] += 1;
+                            if row_central && column_central {
+                                box_sum[k] += f64::from(v);
+                                box_count[k] += 1;
+                            }
                         }
                     }
                 }
-                out.grid = sum
-                    .iter()
-                    .zip(&count)
-                    .map(|(&s, &c)| {
-                        if c > 0 {
-                            (s / f64::from(c)) as f32
+                out.grid = (0..gw * gh)
+                    .map(|k| {
+                        if box_count[k] > 0 {
+                            (box_sum[k] / f64::from(box_count[k])) as f32
+                        } else if count[k] > 0 {
+                            (sum[k] / f64::from(count[k])) as f32
                         } else {
                             f32::NAN
                         }
@@ -486,6 +501,7 @@ pub fn facing(eye_mm: Vec3, forward: Vec3, roll_rad: f32) -> Option<Pose> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::cues::DepthCue;
     use crate::testkit::{flight, map, perfect_cues};
 
     #[test]
@@ -507,6 +523,51 @@ mod tests {
         // Off, and an empty cell.
         assert_eq!(cell_weights(&sum, &sum_sq, &count, 0.0), vec![1.0; 3]);
         assert_eq!(cell_weights(&[0.0], &[0.0], &[0], 1.0), vec![1.0]);
+    }
+
+    #[test]
+    fn a_cell_takes_the_cue_of_its_central_box_or_its_whole_mean_when_the_box_is_empty() {
+        // A 32 × 32 cue on a 2 × 2 grid: 16 × 16 pixels a cell. 100 on the 4 × 4 pixels at
+        // each cell's centre (6..=9 and 22..=25 in both axes), 0 elsewhere.
+        let camera = Camera::default_bronchoscope();
+        let central = |p: u32| (6..=9).contains(&(p % 16));
+        let values = (0..32 * 32)
+            .map(|k| {
+                if central(k % 32) && central(k / 32) {
+                    100.0
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let cue = |width, height, values| Cues {
+            depth: Some(DepthCue {
+                width,
+                height,
+                values,
+                kind: DepthKind::Relative,
+            }),
+            landmarks: Vec::new(),
+        };
+        let grid_of = |cue_box: f64, cues: &Cues| {
+            let params = TrackerParams {
+                cost_width: 2,
+                cost_height: 2,
+                depth_cue_box: cue_box,
+                ..TrackerParams::default()
+            };
+            let model = CostModel::new(&camera, &params).expect("valid camera");
+            model.prepare(map(), &params, cues).grid
+        };
+        let fine = cue(32, 32, values);
+        assert_eq!(grid_of(0.25, &fine), vec![100.0; 4]);
+        // The whole cell: 16 of 256 pixels at 100.
+        assert_eq!(grid_of(1.0, &fine), vec![6.25; 4]);
+        // A 4 × 4 cue has 2 × 2 pixels a cell, their centres a quarter of the cell from its
+        // centre, outside a 0.25 box: each cell falls back to the mean of its four.
+        let coarse = cue(4, 4, (0..16).map(|k| k as f32).collect());
+        assert_eq!(grid_of(0.25, &coarse), vec![2.5, 4.5, 10.5, 12.5]);
+        assert_eq!(grid_of(0.5, &coarse), vec![2.5, 4.5, 10.5, 12.5]);
     }
 
     #[test]

@@ -58,11 +58,21 @@ pub struct TrackerParams {
     /// cell's centre. Where a cell straddles the edge of the far lumen the two disagree at any
     /// pose, and which side the ray falls on flips with small pose changes; those cells then
     /// decide the correlation, and an estimate lagging behind the scope in the trachea fits
-    /// them as well as the truth. Default 0.5: on suite `paper10` (pansv2) 0.5, 0.7, 1 and 1.5
+    /// them as well as the truth. Default 0.5: on suite `paper10` (pansv2, whole-cell cue) 0.5, 0.7, 1 and 1.5
     /// gave SR-5 / SR-10 0.848 / 0.936, 0.847 / 0.935, 0.849 / 0.940 and 0.848 / 0.942, against
     /// 0.827 / 0.928 unweighted; of those, 0.5 alone holds every bound of suite `ci` (1 leaves
     /// `onnx-depth` at SR-5 0.847). See `docs/benchmarks.md`, session 12.
     pub depth_cell_spread: f64,
+    /// Side of the box at each grid cell's centre whose cue pixels give the cell's depth value,
+    /// as a fraction of the cell's side (0 < f ≤ 1; 1 = the whole cell, the box mean of the
+    /// first versions). A cell whose box holds no finite cue pixel (a cue coarser than the
+    /// box, or a hole there) takes the whole cell's mean. Why: the candidate is rendered as
+    /// one ray through the cell's centre, so the cue nearest that centre is what it should be
+    /// compared with; a small box still averages a network's pixel noise. The weights of
+    /// `depth_cell_spread` still measure the whole cell. Default 0.25 (4 × 4 of a 256-pixel
+    /// cue's 16 × 16 per cell): on suite `paper10` (pansv2) SR-5 / SR-10 0.848 / 0.936 → 0.862
+    /// / 0.940 against the whole cell. See `docs/benchmarks.md`, session 13.
+    pub depth_cue_box: f64,
     /// Frames over which landmark detections vote for the branch-level location (1..=100).
     /// Default 5.
     pub vote_window: usize,
@@ -168,6 +178,7 @@ impl Default for TrackerParams {
             cost_width: 16,
             cost_height: 16,
             depth_cell_spread: 0.5,
+            depth_cue_box: 0.25,
             vote_window: 5,
             min_landmark_score: 0.5,
             max_evaluations: 60,
@@ -257,6 +268,12 @@ impl TrackerParams {
             "depth_cell_spread",
             self.depth_cell_spread,
             "a finite value >= 0 (0 = plain NCC)",
+        )?;
+        check(
+            self.depth_cue_box > 0.0 && self.depth_cue_box <= 1.0,
+            "depth_cue_box",
+            self.depth_cue_box,
+            "a fraction of the cell's side in (0, 1] (1 = the whole cell)",
         )?;
         check(
             (1..=100).contains(&self.vote_window),
@@ -381,9 +398,14 @@ mod tests {
         let err = serde_json::from_str::<TrackerParams>(r#"{"taux": 0.5}"#).expect_err("unknown");
         assert!(err.to_string().contains("taux"), "{err}");
         type Spoil = fn(&mut TrackerParams);
-        let cases: [(&str, Spoil); 11] = [
+        let cases: [(&str, Spoil); 16] = [
             ("tau", |p| p.tau = f64::NAN),
             ("cost_width", |p| p.cost_width = 0),
+            ("depth_cell_spread", |p| p.depth_cell_spread = -0.1),
+            ("depth_cell_spread", |p| p.depth_cell_spread = f64::INFINITY),
+            ("depth_cue_box", |p| p.depth_cue_box = 0.0),
+            ("depth_cue_box", |p| p.depth_cue_box = 1.5),
+            ("depth_cue_box", |p| p.depth_cue_box = f64::NAN),
             ("alpha_depth", |p| p.alpha_depth = -1.0),
             ("min_landmark_score", |p| p.min_landmark_score = 1.5),
             ("vote_window", |p| p.vote_window = 0),
