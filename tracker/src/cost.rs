@@ -6,8 +6,8 @@
 //!   `depth_cue_box` of each grid cell's footprint (the same normalised image area; every cue
 //!   pixel whose centre falls in that box counts, holes left out), so network noise averages
 //!   away while the value stays the one nearest the ray the render casts through the cell's
-//!   centre; a cell whose box holds no finite pixel takes its whole footprint's mean. A [`DepthKind::Disparity`]
-//!   cue is compared with `1/z` of the render. Only cells that are valid in both (a finite cue
+//!   centre; a cell whose box holds no finite pixel takes its whole footprint's mean. A
+//!   [`DepthKind::Disparity`] cue is compared with `1/z` of the render. Only cells that are valid in both (a finite cue
 //!   value and a wall hit in the render) count; NCC is invariant to the unknown scale and shift
 //!   of relative depth. When fewer than [`MIN_OVERLAP`] of the cue's valid cells overlap a hit
 //!   (a candidate outside the lumen seeing nothing), or either side is flat, the term is 2 (the
@@ -208,6 +208,7 @@ impl CostModel {
                     out.kind = Some(cue.kind);
                 } else {
                     out.grid.clear();
+                    out.weights.clear();
                     out.valid_cells = 0;
                 }
             }
@@ -399,11 +400,10 @@ fn cell_weights(sum: &[f64], sum_sq: &[f64], count: &[u32], spread: f64) -> Vec<
         .zip(count)
         .map(|(&s, &c)| (c > 0).then(|| s / f64::from(c)))
         .collect();
-    let valid: Vec<f64> = means.iter().flatten().copied().collect();
-    let n = valid.len() as f64;
-    let frame_mean = valid.iter().sum::<f64>() / n.max(1.0);
-    let frame_sd =
-        (valid.iter().map(|m| (m - frame_mean).powi(2)).sum::<f64>() / n.max(1.0)).sqrt();
+    let valid = || means.iter().flatten();
+    let n = (valid().count() as f64).max(1.0);
+    let frame_mean = valid().sum::<f64>() / n;
+    let frame_sd = (valid().map(|m| (m - frame_mean).powi(2)).sum::<f64>() / n).sqrt();
     let weigh = spread > 0.0 && frame_sd > 0.0;
     means
         .iter()

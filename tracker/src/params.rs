@@ -58,10 +58,10 @@ pub struct TrackerParams {
     /// cell's centre. Where a cell straddles the edge of the far lumen the two disagree at any
     /// pose, and which side the ray falls on flips with small pose changes; those cells then
     /// decide the correlation, and an estimate lagging behind the scope in the trachea fits
-    /// them as well as the truth. Default 0.5: on suite `paper10` (pansv2, whole-cell cue) 0.5, 0.7, 1 and 1.5
-    /// gave SR-5 / SR-10 0.848 / 0.936, 0.847 / 0.935, 0.849 / 0.940 and 0.848 / 0.942, against
-    /// 0.827 / 0.928 unweighted; of those, 0.5 alone holds every bound of suite `ci` (1 leaves
-    /// `onnx-depth` at SR-5 0.847). See `docs/benchmarks.md`, session 12.
+    /// them as well as the truth. Default 0.5: on suite `paper10` (pansv2, whole-cell cue) 0.5,
+    /// 0.7, 1 and 1.5 gave SR-5 / SR-10 0.848 / 0.936, 0.847 / 0.935, 0.849 / 0.940 and 0.848 /
+    /// 0.942, against 0.827 / 0.928 unweighted; of those, 0.5 alone holds every bound of suite
+    /// `ci` (1 leaves `onnx-depth` at SR-5 0.847). See `docs/benchmarks.md`, sessions 12 and 13.
     pub depth_cell_spread: f64,
     /// Side of the box at each grid cell's centre whose cue pixels give the cell's depth value,
     /// as a fraction of the cell's side (0 < f ≤ 1; 1 = the whole cell, the box mean of the

@@ -502,11 +502,9 @@ fn a_long_branch_gets_a_hypothesis_every_spacing() {
 #[test]
 fn a_camera_near_the_carina_is_recovered_by_the_spaced_trachea_hypotheses() {
     // The paper-like three positions at 25, 50 and 75 % of the test airway's 122-mm trachea
-    // leave cameras at 92 % and 96 % 21 and 26 mm from the nearest hypothesis, further than a
-    // refinement reaches along a straight tube's axis: they end 36–37 mm off (in a main
+    // leave cameras at 90 % and 96 % 18 and 26 mm from the nearest hypothesis, further than a
+    // refinement reaches along a straight tube's axis: they end 32–38 mm off (in a main
     // bronchus). One position every `reinit_spacing_mm` (10 mm) ends within a millimetre.
-    // (With the weighted depth cells, `depth_cell_spread`, the three now reach 18 mm, a camera
-    // at 90 %, which the plain NCC did not: 0.7 mm off, where they ended 37 mm off before.)
     let m = map();
     let trachea = m
         .centerline(m.branch_id("Trachea").expect("Trachea"))
@@ -531,7 +529,7 @@ fn a_camera_near_the_carina_is_recovered_by_the_spaced_trachea_hypotheses() {
         reinit_spacing_mm: 0.0,
         ..test_params()
     };
-    for fraction in [0.92, 0.96] {
+    for fraction in [0.9, 0.96] {
         let spaced = error_after_six_frames(&test_params(), fraction);
         let three = error_after_six_frames(&paper_like, fraction);
         assert!(
