@@ -60,6 +60,11 @@ pub const MIN_OVERLAP: f64 = 0.5;
 /// used at all: a cue that is mostly holes carries no shape.
 pub const MIN_CUE_COVERAGE: f64 = 0.25;
 
+/// How far beyond the lens's field of view a landmark point may lie from a re-initialisation
+/// hypothesis's optical axis and still be aligned to ([`CostModel::landmark_rays`]): 30°, about
+/// as far as the scope looks away from the branch direction.
+pub const ALIGN_CONE_MARGIN_RAD: f64 = std::f64::consts::FRAC_PI_6;
+
 /// σφ of the paper's centerline Gaussian: π/6.
 const SIGMA_ANGLE_RAD: f64 = std::f64::consts::PI / 6.0;
 
@@ -125,6 +130,8 @@ pub struct CostModel {
     depth_mm: Vec<f32>,
     /// Samples of one landmark that pass the cheap visibility tests: distance, index, pixel.
     order: Vec<(f32, usize, Vec2)>,
+    /// Samples of one landmark within range and cone of [`Self::landmark_rays`]: distance, index.
+    nearby: Vec<(f32, usize)>,
     /// How many evaluations have been made.
     evaluations: usize,
 }
@@ -143,6 +150,7 @@ impl CostModel {
             renderer,
             depth_mm: vec![0.0; n],
             order: Vec::new(),
+            nearby: Vec::new(),
             evaluations: 0,
         })
     }
@@ -339,6 +347,70 @@ impl CostModel {
         }
     }
 
+    /// The detections as ray pairs for [`align_to_landmarks`], seen from `pose`'s eye: each
+    /// detection's viewing ray in the camera frame (its pixel unprojected by the frame camera)
+    /// and the world direction from the eye to the landmark's furthest centerline sample within
+    /// the far plane that the wall does not hide and that lies within [`ALIGN_CONE_MARGIN_RAD`]
+    /// beyond the lens's field of view around `pose`'s optical axis, with the detection's score.
+    /// That is the point the landmark term projects, with the field-of-view test widened because
+    /// the orientation is what the rays are for (without any, the point is often behind the
+    /// camera: the far end of the camera's own branch). Detections whose pixel does not
+    /// unproject or whose landmark has no such sample are left out; `out` is cleared first.
+    pub fn landmark_rays(
+        &mut self,
+        map: &TrackerMap,
+        cues: &PreparedCues,
+        pose: &Pose,
+        out: &mut Vec<LandmarkRay>,
+    ) {
+        out.clear();
+        let eye_mm = pose.translation_mm;
+        let forward = pose.rotation * Vec3::Z;
+        let cone_rad =
+            (self.frame_lens.max_off_axis_rad() + ALIGN_CONE_MARGIN_RAD).min(std::f64::consts::PI);
+        let min_cos = cone_rad.cos() as f32;
+        let far = self.frame_camera.far_mm as f32;
+        let bvh = &map.scene().bvh;
+        for det in &cues.detections {
+            let Some(camera) = self
+                .frame_lens
+                .unproject(det.uv)
+                .and_then(|d| d.try_normalize())
+            else {
+                continue;
+            };
+            let Some(lm) = map.landmarks().landmarks.get(det.landmark) else {
+                continue;
+            };
+            // Furthest first, as the landmark term orders them (ties by sample index); the
+            // first that the wall does not hide.
+            self.nearby.clear();
+            for (i, &p) in lm.samples_mm.iter().enumerate() {
+                let distance_mm = p.distance(eye_mm);
+                if distance_mm > far || distance_mm <= 0.0 {
+                    continue;
+                }
+                if ((p - eye_mm) / distance_mm).dot(forward) >= min_cos {
+                    self.nearby.push((distance_mm, i));
+                }
+            }
+            self.nearby
+                .sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+            let best = self.nearby.iter().find_map(|&(distance_mm, i)| {
+                let dir = (lm.samples_mm[i] - eye_mm) / distance_mm;
+                (!bvh.occluded(eye_mm, dir, distance_mm * (1.0 - 1e-4)))
+                    .then_some((distance_mm, dir))
+            });
+            if let Some((_, world)) = best {
+                out.push(LandmarkRay {
+                    camera,
+                    world,
+                    score: det.score,
+                });
+            }
+        }
+    }
+
     /// Where landmark `index` projects from `pose`: the same rule and result as
     /// [`bronchosim::labels::LandmarkSet::project`] (the furthest sample, ties by sample index,
     /// that passes range, near plane, lens validity, image bounds and wall occlusion), for one
@@ -485,6 +557,70 @@ pub fn union_centerline_branches(
     }
 }
 
+/// One detection as a pair of unit rays: where the camera sees it (camera frame) and where its
+/// landmark lies from a hypothesised eye (world frame). Built by [`CostModel::landmark_rays`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LandmarkRay {
+    /// Viewing ray of the detected pixel, camera frame, unit length.
+    pub camera: Vec3,
+    /// Direction from the eye to the landmark's point, world frame, unit length.
+    pub world: Vec3,
+    /// The detection's score, its weight in the fit.
+    pub score: f64,
+}
+
+/// The camera orientation at `pose`'s position that best turns the detections' viewing rays
+/// onto their landmarks' directions, kept near `pose`'s own where the rays leave it free:
+/// the rotation `R` minimising `Σ sᵢ·|R·cᵢ − wᵢ|² + λ·Σₖ |R·eₖ − R₀·eₖ|²` (Wahba's problem, solved
+/// by the SVD of `Σ sᵢ·wᵢ·cᵢᵀ + λ·R₀`), with `λ = prior_weight · Σ sᵢ` and `R₀` `pose`'s rotation.
+/// One detection fixes two of the three angles and the prior the roll about it; two or more
+/// fix all three. `None` without rays.
+///
+/// Re-initialisation places its hypotheses facing down a centerline, but the scope looks about
+/// (the truth is often 20–30° off the branch direction): facing hypotheses then start too far
+/// for a refinement, while the landmarks the vote came from say where the camera points.
+pub fn align_to_landmarks(pose: &Pose, rays: &[LandmarkRay], prior_weight: f64) -> Option<Pose> {
+    if rays.is_empty() {
+        return None;
+    }
+    let r0 = glam::DMat3::from_quat(pose.rotation.as_dquat());
+    let total: f64 = rays.iter().map(|r| r.score).sum();
+    let lambda = prior_weight * total;
+    let mut h = nalgebra::Matrix3::<f64>::zeros();
+    for r in rays {
+        let w = r.world.as_dvec3();
+        let c = r.camera.as_dvec3();
+        for i in 0..3 {
+            for j in 0..3 {
+                h[(i, j)] += r.score * w[i] * c[j];
+            }
+        }
+    }
+    for i in 0..3 {
+        for j in 0..3 {
+            h[(i, j)] += lambda * r0.col(j)[i];
+        }
+    }
+    let svd = h.svd(true, true);
+    let (u, v_t) = (svd.u?, svd.v_t?);
+    let d = (u * v_t).determinant().signum();
+    let r = u * nalgebra::Matrix3::from_diagonal(&nalgebra::Vector3::new(1.0, 1.0, d)) * v_t;
+    let m = glam::DMat3::from_cols_array(&[
+        r[(0, 0)],
+        r[(1, 0)],
+        r[(2, 0)],
+        r[(0, 1)],
+        r[(1, 1)],
+        r[(2, 1)],
+        r[(0, 2)],
+        r[(1, 2)],
+        r[(2, 2)],
+    ]);
+    let q = glam::DQuat::from_mat3(&m).normalize().as_quat();
+    q.is_finite()
+        .then(|| Pose::new(q.normalize(), pose.translation_mm))
+}
+
 /// Unit vector helper for tests and re-initialisation: the camera pose at `eye_mm` facing along
 /// `forward`, rolled by `roll_rad` about the optical axis from the "down = posterior" frame.
 pub fn facing(eye_mm: Vec3, forward: Vec3, roll_rad: f32) -> Option<Pose> {
@@ -610,5 +746,105 @@ mod tests {
         let vr: f64 = r.iter().map(|b| (b - mr).powi(2)).sum();
         let expected = 1.0 - cov / (vc * vr).sqrt();
         assert!((term - expected).abs() < 1e-9, "{term} against {expected}");
+    }
+
+    /// Rays seen from `truth` towards world directions `worlds`: what a perfect detector gives.
+    fn rays_from(truth: &Pose, worlds: &[Vec3]) -> Vec<LandmarkRay> {
+        worlds
+            .iter()
+            .map(|w| {
+                let world = w.normalize();
+                LandmarkRay {
+                    camera: truth.rotation.inverse() * world,
+                    world,
+                    score: 1.0,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn two_landmarks_fix_the_orientation_and_one_leaves_the_least_turn() {
+        let eye = Vec3::new(3.0, -2.0, 40.0);
+        let truth = facing(eye, Vec3::new(0.3, 0.2, 1.0), 0.7).expect("pose");
+        // A facing hypothesis 30° off and rolled away.
+        let start = facing(eye, Vec3::new(-0.2, -0.1, 1.0), 2.0).expect("pose");
+        let angle = |a: &Pose, b: &Pose| a.rotation.angle_between(b.rotation).to_degrees();
+        assert!(angle(&start, &truth) > 30.0);
+
+        // Two landmarks fix all three angles: exactly without the prior, and within a few
+        // degrees with the default one when they lie well apart in the view. (Close together
+        // they leave the roll about them loose, and the prior then holds it near the start's.)
+        let close = rays_from(
+            &truth,
+            &[Vec3::new(0.5, 0.1, 1.0), Vec3::new(0.0, 0.6, 1.0)],
+        );
+        let exact = align_to_landmarks(&start, &close, 1e-9).expect("aligned");
+        assert_eq!(exact.translation_mm, eye);
+        assert!(angle(&exact, &truth) < 0.05, "{}°", angle(&exact, &truth));
+        let apart = rays_from(
+            &truth,
+            &[Vec3::new(0.9, 0.1, 1.0), Vec3::new(-0.7, 0.6, 1.0)],
+        );
+        let aligned = align_to_landmarks(&start, &apart, 0.03).expect("aligned");
+        assert!(
+            angle(&aligned, &truth) < 10.0,
+            "{}°",
+            angle(&aligned, &truth)
+        );
+        let loose = align_to_landmarks(&start, &close, 0.03).expect("aligned");
+        assert!(angle(&loose, &truth) < angle(&start, &truth));
+
+        // One landmark: its ray is turned onto it (exactly as the prior's weight goes to 0),
+        // and the roll about it stays near the start's, so the turn from the start is no larger
+        // than the truth's.
+        let one = rays_from(&truth, &[Vec3::new(0.5, 0.1, 1.0)]);
+        for (prior, within_deg) in [(0.03, 3.0), (1e-3, 0.1)] {
+            let aligned = align_to_landmarks(&start, &one, prior).expect("aligned");
+            let seen = aligned.rotation * one[0].camera;
+            let off = seen.angle_between(one[0].world).to_degrees();
+            assert!(off < within_deg, "prior {prior}: {off}°");
+            assert!(angle(&aligned, &start) <= angle(&truth, &start));
+        }
+        // A heavy prior keeps the start.
+        let kept = align_to_landmarks(&start, &one, 1e6).expect("aligned");
+        assert!(angle(&kept, &start) < 0.01);
+
+        assert_eq!(align_to_landmarks(&start, &[], 0.03), None);
+    }
+
+    #[test]
+    fn landmark_rays_at_the_truth_point_where_the_camera_sees_the_landmarks() {
+        // With perfect cues, a ray's camera vector turned by the true rotation points at the
+        // landmark point found from the true eye (the furthest visible sample: the one the
+        // labels project when it is in view).
+        let camera = Camera::default_bronchoscope()
+            .scaled(64, 64)
+            .expect("camera");
+        let params = TrackerParams::default();
+        let mut model = CostModel::new(&camera, &params).expect("model");
+        let (mut checked, mut exact) = (0, 0);
+        for truth in flight(30, 2.0, 30.0).iter().step_by(6) {
+            let cues = model.prepare(map(), &params, &perfect_cues(&camera, truth));
+            let mut rays = Vec::new();
+            model.landmark_rays(map(), &cues, truth, &mut rays);
+            assert!(rays.len() <= cues.detection_count());
+            for r in &rays {
+                assert!((r.camera.length() - 1.0).abs() < 1e-5);
+                assert!((r.world.length() - 1.0).abs() < 1e-5);
+                let angle = (truth.rotation * r.camera)
+                    .angle_between(r.world)
+                    .to_degrees();
+                // The widened cone may reach a further sample just outside the image.
+                assert!(angle < 30.0, "{angle}°");
+                exact += usize::from(angle < 0.5);
+                checked += 1;
+            }
+        }
+        assert!(
+            exact * 5 >= checked * 4,
+            "{exact} of {checked} rays at the projected point"
+        );
+        assert!(checked >= 20, "{checked} rays checked");
     }
 }

@@ -136,6 +136,18 @@ pub struct TrackerParams {
     /// patients 01 and 02 alone 0.836 / 0.932 off, 0.853 / 0.950 at 10 mm, 0.851 / 0.949 at
     /// 20 mm.
     pub reinit_spacing_mm: f64,
+    /// Landmark-aligned re-initialisation hypotheses (≥ 0 and finite; 0 = off): besides each
+    /// facing hypothesis, the one turned so that this frame's detections point at their
+    /// landmarks as seen from its position ([`crate::cost::align_to_landmarks`]); the value is
+    /// the weight of the facing orientation in that fit, per unit of detection score: it holds
+    /// the roll about a lone landmark, and about landmarks that lie close together in the view,
+    /// and gives way where they lie apart. The scope looks about, so the truth is often 20–30°
+    /// off the branch direction, too far for a refinement from a facing hypothesis. Default
+    /// 0.1, measured on suite `paper10`, pansv2 over all ten patients (see
+    /// `docs/benchmarks.md`): SR-5 / SR-10 0.862 / 0.940 off, 0.880 / 0.952 at 0.1, and
+    /// 0.895 / 0.958 at 0.03, which missed suite `ci`'s onnx-depth bound (SR-5 0.840 against
+    /// 0.85) where 0.1 holds every bound.
+    pub reinit_align_prior: f64,
     /// Hypotheses (best by their starting cost) refined by Powell on re-initialisation
     /// (1..=`reinit_rolls · reinit_positions`). Default 2.
     pub reinit_refine: usize,
@@ -193,6 +205,7 @@ impl Default for TrackerParams {
             reinit_rolls: 8,
             reinit_positions: 3,
             reinit_spacing_mm: 10.0,
+            reinit_align_prior: 0.1,
             reinit_refine: 2,
             reinit_after_failures: 1,
             reinit_min_votes: 2,
@@ -348,6 +361,12 @@ impl TrackerParams {
             "a finite distance >= 0 mm (0 = off)",
         )?;
         check(
+            self.reinit_align_prior.is_finite() && self.reinit_align_prior >= 0.0,
+            "reinit_align_prior",
+            self.reinit_align_prior,
+            "a finite weight >= 0 (0 = no landmark-aligned hypotheses)",
+        )?;
+        check(
             self.reinit_refine >= 1
                 && self.reinit_refine <= self.reinit_rolls * self.reinit_positions,
             "reinit_refine",
@@ -398,7 +417,7 @@ mod tests {
         let err = serde_json::from_str::<TrackerParams>(r#"{"taux": 0.5}"#).expect_err("unknown");
         assert!(err.to_string().contains("taux"), "{err}");
         type Spoil = fn(&mut TrackerParams);
-        let cases: [(&str, Spoil); 16] = [
+        let cases: [(&str, Spoil); 18] = [
             ("tau", |p| p.tau = f64::NAN),
             ("cost_width", |p| p.cost_width = 0),
             ("depth_cell_spread", |p| p.depth_cell_spread = -0.1),
@@ -415,6 +434,10 @@ mod tests {
             ("alpha_motion", |p| p.alpha_motion = f64::INFINITY),
             ("reinit_spacing_mm", |p| p.reinit_spacing_mm = -1.0),
             ("reinit_spacing_mm", |p| p.reinit_spacing_mm = f64::NAN),
+            ("reinit_align_prior", |p| p.reinit_align_prior = -0.1),
+            ("reinit_align_prior", |p| {
+                p.reinit_align_prior = f64::INFINITY
+            }),
         ];
         for (field, spoil) in cases {
             let mut p = TrackerParams::default();

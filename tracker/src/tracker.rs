@@ -25,8 +25,11 @@
 //!    point per spacing, since a refinement does not reach far along a straight tube's axis)
 //!    and along each unnamed trunk below it ([`TrackerMap::location_region`]: a camera in
 //!    the stem shared by two segments sees only their landmarks, and is voted into the named
-//!    branch above), facing along it, at `reinit_rolls` rolls each, are scored once; the
-//!    `reinit_refine` best are refined by Powell;
+//!    branch above), facing along it, at `reinit_rolls` rolls each, and each of those turned
+//!    so that the frame's detections point at their landmarks (`reinit_align_prior`,
+//!    [`crate::cost::align_to_landmarks`]: the scope looks about, and the truth is often
+//!    20–30° off the branch direction), are scored once; the `reinit_refine` best are refined
+//!    by Powell;
 //!    the lowest cost of all (the plain search included) wins if it passes the `tau` test, and
 //!    `reinit` is reported when a hypothesis won;
 //! 5. the frame is failed when the winning cost is above `tau`, and the tracker is then lost.
@@ -46,7 +49,8 @@ use bronchosim::pose::Pose;
 use bronchosim::render::RenderError;
 
 use crate::cost::{
-    CostModel, CostTerms, PreparedCues, centerline_branches, facing, union_centerline_branches,
+    CostModel, CostTerms, PreparedCues, align_to_landmarks, centerline_branches, facing,
+    union_centerline_branches,
 };
 use crate::cues::Cues;
 use crate::increment::PoseIncrement;
@@ -386,6 +390,7 @@ impl<'m> Tracker<'m> {
             union_centerline_branches(map, region.iter().copied(), &mut self.branches);
         }
         let (positions, rolls) = (self.params.reinit_positions, self.params.reinit_rolls);
+        let mut rays = Vec::new();
         let mut scored: Vec<(f64, usize, Pose)> =
             Vec::with_capacity(region.len() * positions * rolls);
         for centerline in region.iter().filter_map(|&b| map.centerline(b)) {
@@ -399,6 +404,7 @@ impl<'m> Tracker<'m> {
                 let Some((eye_mm, tangent)) = centerline.at_fraction(fraction) else {
                     continue;
                 };
+                let align_prior = self.params.reinit_align_prior;
                 for r in 0..rolls {
                     let roll_rad = std::f32::consts::TAU * r as f32 / rolls as f32;
                     let Some(pose) = facing(eye_mm, tangent, roll_rad) else {
@@ -408,6 +414,17 @@ impl<'m> Tracker<'m> {
                         self.model
                             .evaluate(map, &self.params, cues, &self.branches, &pose);
                     scored.push((cost, scored.len(), pose));
+                    if align_prior > 0.0 {
+                        self.model.landmark_rays(map, cues, &pose, &mut rays);
+                    }
+                    if align_prior > 0.0
+                        && let Some(aligned) = align_to_landmarks(&pose, &rays, align_prior)
+                    {
+                        let (cost, _) =
+                            self.model
+                                .evaluate(map, &self.params, cues, &self.branches, &aligned);
+                        scored.push((cost, scored.len(), aligned));
+                    }
                 }
             }
         }

@@ -539,3 +539,54 @@ fn a_camera_near_the_carina_is_recovered_by_the_spaced_trachea_hypotheses() {
         );
     }
 }
+
+#[test]
+fn a_camera_looking_off_the_branch_is_recovered_by_the_landmark_aligned_hypotheses() {
+    // A camera halfway down a main bronchus or the intermediate bronchus, looking 25° off the
+    // branch direction (as a scope looking about does), with the estimate teleported to the
+    // other lung. The facing hypotheses start too far in angle for a refinement: 7 of these 8
+    // cameras end 22–31 mm off after six frames. Turned to the frame's landmarks, every one
+    // ends within 3 mm.
+    let m = map();
+    let camera = frame_camera();
+    let lmb = m.centerline(m.branch_id("LMB").expect("LMB")).expect("LMB");
+    let (far_mm, far_tangent) = lmb.at_fraction(0.5).expect("point");
+    let (mut facing_lost, mut cases) = (0, 0);
+    for name in ["RMB", "RIB"] {
+        let centerline = m.centerline(m.branch_id(name).expect(name)).expect(name);
+        let (eye_mm, tangent) = centerline.at_fraction(0.5).expect("point");
+        for k in 0..4 {
+            let side =
+                Quat::from_axis_angle(tangent, 1.5 * k as f32) * tangent.any_orthonormal_vector();
+            let forward = Quat::from_axis_angle(side, 25f32.to_radians()) * tangent;
+            let truth = crate::cost::facing(eye_mm, forward, 0.4).expect("pose");
+            let cues = perfect_cues(&camera, &truth);
+            let error_after_six_frames = |params: &TrackerParams| {
+                let start = crate::cost::facing(far_mm, -far_tangent, 1.0).expect("pose");
+                let mut tracker = Tracker::new(m, &camera, params, start).expect("tracker");
+                let mut error_mm = f64::INFINITY;
+                for _ in 0..6 {
+                    let est = tracker.track(Some(&cues));
+                    error_mm = pose_error(&truth, &est.world_from_camera).0;
+                }
+                error_mm
+            };
+            let aligned = error_after_six_frames(&test_params());
+            let facing_only = error_after_six_frames(&TrackerParams {
+                reinit_align_prior: 0.0,
+                ..test_params()
+            });
+            assert!(
+                aligned < 3.0,
+                "{name}, direction {k}: {aligned:.2} mm with alignment"
+            );
+            facing_lost += usize::from(facing_only > 10.0);
+            cases += 1;
+        }
+    }
+    assert!(
+        facing_lost * 4 >= cases * 3,
+        "facing hypotheses alone lost only {facing_lost} of {cases} cameras: the test no longer \
+         needs the alignment"
+    );
+}
