@@ -390,6 +390,7 @@ impl<'m> Tracker<'m> {
             union_centerline_branches(map, region.iter().copied(), &mut self.branches);
         }
         let (positions, rolls) = (self.params.reinit_positions, self.params.reinit_rolls);
+        let align_prior = self.params.reinit_align_prior;
         let mut rays = Vec::new();
         let mut scored: Vec<(f64, usize, Pose)> =
             Vec::with_capacity(region.len() * positions * rolls);
@@ -404,7 +405,6 @@ impl<'m> Tracker<'m> {
                 let Some((eye_mm, tangent)) = centerline.at_fraction(fraction) else {
                     continue;
                 };
-                let align_prior = self.params.reinit_align_prior;
                 for r in 0..rolls {
                     let roll_rad = std::f32::consts::TAU * r as f32 / rolls as f32;
                     let Some(pose) = facing(eye_mm, tangent, roll_rad) else {
@@ -415,15 +415,18 @@ impl<'m> Tracker<'m> {
                             .evaluate(map, &self.params, cues, &self.branches, &pose);
                     scored.push((cost, scored.len(), pose));
                     if align_prior > 0.0 {
+                        // Its twin turned to the landmarks (see `reinit_align_prior`).
                         self.model.landmark_rays(map, cues, &pose, &mut rays);
-                    }
-                    if align_prior > 0.0
-                        && let Some(aligned) = align_to_landmarks(&pose, &rays, align_prior)
-                    {
-                        let (cost, _) =
-                            self.model
-                                .evaluate(map, &self.params, cues, &self.branches, &aligned);
-                        scored.push((cost, scored.len(), aligned));
+                        if let Some(aligned) = align_to_landmarks(&pose, &rays, align_prior) {
+                            let (cost, _) = self.model.evaluate(
+                                map,
+                                &self.params,
+                                cues,
+                                &self.branches,
+                                &aligned,
+                            );
+                            scored.push((cost, scored.len(), aligned));
+                        }
                     }
                 }
             }
