@@ -347,11 +347,13 @@ impl CostModel {
         }
     }
 
-    /// The detections as ray pairs for [`align_to_landmarks`], seen from `pose`'s eye: each
+    /// The detections as ray pairs for [`align_to_landmarks`], seen from `eye_mm`: each
     /// detection's viewing ray in the camera frame (its pixel unprojected by the frame camera)
     /// and the world direction from the eye to the landmark's furthest centerline sample within
     /// the far plane that the wall does not hide and that lies within [`ALIGN_CONE_MARGIN_RAD`]
-    /// beyond the lens's field of view around `pose`'s optical axis, with the detection's score.
+    /// beyond the lens's field of view around the optical axis `forward` (world frame), with the
+    /// detection's score. A roll about the axis does not change them, so the hypotheses of one
+    /// position share them.
     /// That is the point the landmark term projects, with the field-of-view test widened because
     /// the orientation is what the rays are for (without any, the point is often behind the
     /// camera: the far end of the camera's own branch). Detections whose pixel does not
@@ -360,12 +362,12 @@ impl CostModel {
         &mut self,
         map: &TrackerMap,
         cues: &PreparedCues,
-        pose: &Pose,
+        eye_mm: Vec3,
+        forward: Vec3,
         out: &mut Vec<LandmarkRay>,
     ) {
         out.clear();
-        let eye_mm = pose.translation_mm;
-        let forward = pose.rotation * Vec3::Z;
+        let forward = forward.normalize_or_zero();
         let cone_rad =
             (self.frame_lens.max_off_axis_rad() + ALIGN_CONE_MARGIN_RAD).min(std::f64::consts::PI);
         let min_cos = cone_rad.cos() as f32;
@@ -573,52 +575,36 @@ pub struct LandmarkRay {
 /// onto their landmarks' directions, kept near `pose`'s own where the rays leave it free:
 /// the rotation `R` minimising `Σ sᵢ·|R·cᵢ − wᵢ|² + λ·Σₖ |R·eₖ − R₀·eₖ|²` (Wahba's problem, solved
 /// by the SVD of `Σ sᵢ·wᵢ·cᵢᵀ + λ·R₀`), with `λ = prior_weight · Σ sᵢ` and `R₀` `pose`'s rotation.
-/// One detection fixes two of the three angles and the prior the roll about it; two or more
-/// fix all three. `None` without rays.
+/// As `prior_weight` goes to 0, one detection fixes two of the three angles and the prior the
+/// roll about it, and two or more fix all three; at a finite weight the result gives way to
+/// `R₀` most along what the rays observe least (the roll about landmarks close together in the
+/// view). `None` without rays.
 ///
 /// Re-initialisation places its hypotheses facing down a centerline, but the scope looks about
 /// (the truth is often 20–30° off the branch direction): facing hypotheses then start too far
 /// for a refinement, while the landmarks the vote came from say where the camera points.
 pub fn align_to_landmarks(pose: &Pose, rays: &[LandmarkRay], prior_weight: f64) -> Option<Pose> {
+    use nalgebra::{Matrix3, Vector3};
     if rays.is_empty() {
         return None;
     }
-    let r0 = glam::DMat3::from_quat(pose.rotation.as_dquat());
     let total: f64 = rays.iter().map(|r| r.score).sum();
-    let lambda = prior_weight * total;
-    let mut h = nalgebra::Matrix3::<f64>::zeros();
+    let r0 = glam::DMat3::from_quat(pose.rotation.as_dquat());
+    // glam and nalgebra both store matrices column by column.
+    let mut h = Matrix3::from_column_slice(&r0.to_cols_array()) * (prior_weight * total);
     for r in rays {
-        let w = r.world.as_dvec3();
-        let c = r.camera.as_dvec3();
-        for i in 0..3 {
-            for j in 0..3 {
-                h[(i, j)] += r.score * w[i] * c[j];
-            }
-        }
-    }
-    for i in 0..3 {
-        for j in 0..3 {
-            h[(i, j)] += lambda * r0.col(j)[i];
-        }
+        let w = Vector3::from(r.world.as_dvec3().to_array()) * r.score;
+        h += w * Vector3::from(r.camera.as_dvec3().to_array()).transpose();
     }
     let svd = h.svd(true, true);
     let (u, v_t) = (svd.u?, svd.v_t?);
     let d = (u * v_t).determinant().signum();
-    let r = u * nalgebra::Matrix3::from_diagonal(&nalgebra::Vector3::new(1.0, 1.0, d)) * v_t;
-    let m = glam::DMat3::from_cols_array(&[
-        r[(0, 0)],
-        r[(1, 0)],
-        r[(2, 0)],
-        r[(0, 1)],
-        r[(1, 1)],
-        r[(2, 1)],
-        r[(0, 2)],
-        r[(1, 2)],
-        r[(2, 2)],
-    ]);
-    let q = glam::DQuat::from_mat3(&m).normalize().as_quat();
-    q.is_finite()
-        .then(|| Pose::new(q.normalize(), pose.translation_mm))
+    let r = u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * v_t;
+    let q = glam::DQuat::from_mat3(&glam::DMat3::from_cols_slice(r.as_slice()))
+        .normalize()
+        .as_quat()
+        .normalize();
+    q.is_finite().then(|| Pose::new(q, pose.translation_mm))
 }
 
 /// Unit vector helper for tests and re-initialisation: the camera pose at `eye_mm` facing along
@@ -827,7 +813,8 @@ mod tests {
         for truth in flight(30, 2.0, 30.0).iter().step_by(6) {
             let cues = model.prepare(map(), &params, &perfect_cues(&camera, truth));
             let mut rays = Vec::new();
-            model.landmark_rays(map(), &cues, truth, &mut rays);
+            let forward = truth.rotation * Vec3::Z;
+            model.landmark_rays(map(), &cues, truth.translation_mm, forward, &mut rays);
             assert!(rays.len() <= cues.detection_count());
             for r in &rays {
                 assert!((r.camera.length() - 1.0).abs() < 1e-5);

@@ -392,8 +392,9 @@ impl<'m> Tracker<'m> {
         let (positions, rolls) = (self.params.reinit_positions, self.params.reinit_rolls);
         let align_prior = self.params.reinit_align_prior;
         let mut rays = Vec::new();
+        let twins = if align_prior > 0.0 { 2 } else { 1 };
         let mut scored: Vec<(f64, usize, Pose)> =
-            Vec::with_capacity(region.len() * positions * rolls);
+            Vec::with_capacity(region.len() * positions * rolls * twins);
         for centerline in region.iter().filter_map(|&b| map.centerline(b)) {
             let spaced = self.spaced_positions(centerline.length_mm());
             for k in 0..spaced.unwrap_or(positions) {
@@ -405,6 +406,10 @@ impl<'m> Tracker<'m> {
                 let Some((eye_mm, tangent)) = centerline.at_fraction(fraction) else {
                     continue;
                 };
+                if align_prior > 0.0 {
+                    self.model
+                        .landmark_rays(map, cues, eye_mm, tangent, &mut rays);
+                }
                 for r in 0..rolls {
                     let roll_rad = std::f32::consts::TAU * r as f32 / rolls as f32;
                     let Some(pose) = facing(eye_mm, tangent, roll_rad) else {
@@ -414,19 +419,14 @@ impl<'m> Tracker<'m> {
                         self.model
                             .evaluate(map, &self.params, cues, &self.branches, &pose);
                     scored.push((cost, scored.len(), pose));
-                    if align_prior > 0.0 {
-                        // Its twin turned to the landmarks (see `reinit_align_prior`).
-                        self.model.landmark_rays(map, cues, &pose, &mut rays);
-                        if let Some(aligned) = align_to_landmarks(&pose, &rays, align_prior) {
-                            let (cost, _) = self.model.evaluate(
-                                map,
-                                &self.params,
-                                cues,
-                                &self.branches,
-                                &aligned,
-                            );
-                            scored.push((cost, scored.len(), aligned));
-                        }
+                    // Its twin turned to the landmarks (see `reinit_align_prior`).
+                    if align_prior > 0.0
+                        && let Some(aligned) = align_to_landmarks(&pose, &rays, align_prior)
+                    {
+                        let (cost, _) =
+                            self.model
+                                .evaluate(map, &self.params, cues, &self.branches, &aligned);
+                        scored.push((cost, scored.len(), aligned));
                     }
                 }
             }
