@@ -23,12 +23,14 @@
 //! ```
 
 mod bvh;
+mod primary;
 pub mod shapes;
 mod triangle;
 mod wide;
 mod wide_traverse;
 
 pub use bvh::{Bvh, BvhNode, BvhTriangle, MAX_DEPTH};
+pub use primary::{MIN_GRID_Z, PrimaryGrid, PrimaryView};
 
 use glam::Vec3;
 use triangle::{WatertightRay, closest_point_on_triangle};

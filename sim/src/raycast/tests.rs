@@ -498,3 +498,141 @@ fn wide_stack_is_sized_by_the_tree() {
     assert!(bvh.wide.levels >= 2 && bvh.wide.levels <= bvh.depth + 1);
     assert!(bvh.wide.stack_need() <= 64, "levels {}", bvh.wide.levels);
 }
+
+/// A fisheye wide enough that its rim pixels look more than [`MIN_GRID_Z`] off axis (so they
+/// take the one-by-one path), and the default bronchoscope at two sizes, one not square.
+fn primary_cameras() -> Vec<crate::camera::Camera> {
+    use crate::camera::{Camera, CameraModel};
+    let fisheye = Camera {
+        model: CameraModel::Fisheye,
+        width: 48,
+        height: 48,
+        fx: 12.0,
+        fy: 12.0,
+        cx: 23.5,
+        cy: 23.5,
+        distortion: vec![0.05, -0.01, 0.002, -0.0005],
+        fps: 15.0,
+        near_mm: 0.1,
+        far_mm: 250.0,
+    };
+    let default = Camera::default_bronchoscope();
+    vec![
+        fisheye,
+        default.scaled(64, 64).expect("scales"),
+        default.scaled(120, 90).expect("scales"),
+    ]
+}
+
+/// Every pixel of [`Bvh::primary_hits`] equals its single ray (t, triangle and barycentrics bit
+/// for bit): cameras close to the wall (triangles across the near plane), anywhere in the box
+/// (outside the lumen, looking at the outer wall), clipped by a near far plane.
+#[test]
+fn primary_hits_equal_single_rays_on_a_grown_airway() {
+    let (mesh, bvh) = grown_mesh();
+    let mut rng = seed::stream(1, "test.raycast.primary", 0);
+    let mut loose = 0;
+    let mut hit_pixels = 0;
+    for camera in primary_cameras() {
+        let rays = crate::camera::RayTable::new(&camera);
+        let grid = PrimaryGrid::new(&rays.dirs_camera, camera.width as usize);
+        loose += grid.loose_count();
+        let mut hits = vec![None; grid.pixel_count()];
+        for i in 0..24 {
+            let origin = parity_origin(mesh, bvh, &mut rng, i);
+            let axis = random_unit(&mut rng);
+            let rotation = glam::Quat::from_axis_angle(axis, rng.random_range(0.0..6.2));
+            let world_from_camera = glam::Mat3::from_quat(rotation);
+            let near_mm = if i % 3 == 0 {
+                1.5
+            } else {
+                camera.near_mm as f32
+            };
+            let far_mm = if i % 4 == 0 {
+                12.0
+            } else {
+                camera.far_mm as f32
+            };
+            let view = PrimaryView {
+                origin_mm: origin,
+                world_from_camera,
+                near_mm,
+                far_mm,
+            };
+            bvh.primary_hits(&grid, &view, &mut hits);
+            for (p, (&d, got)) in rays.dirs_camera.iter().zip(&hits).enumerate() {
+                let want = (d.z > 0.0)
+                    .then(|| {
+                        let inv_z = 1.0 / d.z;
+                        bvh.intersect_range(
+                            origin,
+                            world_from_camera * d,
+                            near_mm * inv_z,
+                            far_mm * inv_z,
+                        )
+                    })
+                    .flatten();
+                assert_eq!(
+                    *got, want,
+                    "{}×{} camera, pose {i} at {origin}, pixel {p}",
+                    camera.width, camera.height
+                );
+                hit_pixels += usize::from(want.is_some());
+            }
+        }
+    }
+    assert!(loose > 0, "the fisheye's rim takes the one-by-one path");
+    assert!(hit_pixels > 50_000, "only {hit_pixels} pixels hit anything");
+}
+
+/// Input the grid's bounds cannot be trusted with falls back to single rays, which miss.
+#[test]
+fn primary_hits_of_degenerate_input_are_the_single_rays() {
+    let (_, bvh) = grown_mesh();
+    let camera = crate::camera::Camera::default_bronchoscope()
+        .scaled(16, 16)
+        .expect("scales");
+    let rays = crate::camera::RayTable::new(&camera);
+    let grid = PrimaryGrid::new(&rays.dirs_camera, 16);
+    let (lo, hi) = bvh.bounds_mm();
+    let centre = (lo + hi) * 0.5;
+    for (origin, rotation) in [
+        (Vec3::new(f32::NAN, 0.0, 0.0), glam::Mat3::IDENTITY),
+        (
+            centre,
+            glam::Mat3::from_diagonal(Vec3::new(f32::INFINITY, 1.0, 1.0)),
+        ),
+    ] {
+        let mut hits = vec![None; grid.pixel_count()];
+        let view = PrimaryView {
+            origin_mm: origin,
+            world_from_camera: rotation,
+            near_mm: 0.1,
+            far_mm: 250.0,
+        };
+        bvh.primary_hits(&grid, &view, &mut hits);
+        for (&d, got) in rays.dirs_camera.iter().zip(&hits) {
+            let inv_z = 1.0 / d.z;
+            assert_eq!(
+                *got,
+                bvh.intersect_range(origin, rotation * d, 0.1 * inv_z, 250.0 * inv_z)
+            );
+        }
+    }
+    // A short buffer is filled as far as it goes, ray by ray.
+    let mut short = vec![None; 10];
+    let view = PrimaryView {
+        origin_mm: centre,
+        world_from_camera: glam::Mat3::IDENTITY,
+        near_mm: 0.1,
+        far_mm: 250.0,
+    };
+    bvh.primary_hits(&grid, &view, &mut short);
+    for (&d, got) in rays.dirs_camera.iter().zip(&short) {
+        let inv_z = 1.0 / d.z;
+        assert_eq!(
+            *got,
+            bvh.intersect_range(centre, d, 0.1 * inv_z, 250.0 * inv_z)
+        );
+    }
+}

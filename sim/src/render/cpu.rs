@@ -7,7 +7,7 @@ use super::shading::{cartilage_ring, encode_srgb8, mucosa_albedo, vignetting, we
 use super::{Channels, Frame, RenderError, Scene};
 use crate::camera::{Camera, RayTable};
 use crate::pose::Pose;
-use crate::raycast::{Hit, PACKET_SIZE};
+use crate::raycast::{Hit, PACKET_SIZE, PrimaryGrid, PrimaryView};
 
 /// Pixel rows per parallel work item, and the side of the square ray packets within them
 /// (4×4 measured faster than 2×2 and no slower than 8×8 on the adult airway at 256×256).
@@ -200,22 +200,19 @@ fn shade(scene: &Scene, hit: &Hit, dir_camera: Vec3, dir_world: Vec3) -> [u8; 3]
 pub struct CpuRenderer {
     camera: Camera,
     rays: RayTable,
-}
-
-/// One pixel's cast, kept between the depth pass and the shading passes.
-#[derive(Clone, Copy)]
-struct PixelHit {
-    hit: Hit,
-    dir_world: Vec3,
+    grid: PrimaryGrid,
 }
 
 impl CpuRenderer {
     /// A renderer for `camera` (validated); precomputes its ray table.
     pub fn new(camera: &Camera) -> Result<CpuRenderer, RenderError> {
         camera.validate()?;
+        let rays = RayTable::new(camera);
+        let grid = PrimaryGrid::new(&rays.dirs_camera, camera.width as usize);
         Ok(CpuRenderer {
             camera: camera.clone(),
-            rays: RayTable::new(camera),
+            rays,
+            grid,
         })
     }
 
@@ -244,37 +241,28 @@ impl CpuRenderer {
         let view = View::new(&self.camera, pose);
         frame.width = self.camera.width;
         frame.height = self.camera.height;
-        frame.depth_mm.resize(n, 0.0);
         let dirs = &self.rays.dirs_camera;
 
-        let needs_hits = channels.rgb || channels.normals || channels.branch_ids;
-        if !needs_hits {
-            frame
-                .depth_mm
-                .par_chunks_mut(w * TILE)
-                .zip(dirs.par_chunks(w * TILE))
-                .for_each(|(depth_block, dir_block)| {
-                    view.cast_block(scene, dir_block, w, |i, r| {
-                        depth_block[i] = r.map_or(0.0, |(h, _)| h.t_mm * dir_block[i].z);
-                    });
-                });
-            frame.rgb.clear();
-            frame.normals_camera.clear();
-            frame.branch_ids.clear();
-            return;
-        }
-
-        let mut hits: Vec<Option<PixelHit>> = vec![None; n];
+        // Every pixel's closest hit, from one rasterising walk of the tree (the same hits as a
+        // ray cast per pixel, bit for bit).
+        let mut hits: Vec<Option<Hit>> = vec![None; n];
+        let eye = PrimaryView {
+            origin_mm: view.origin_mm,
+            world_from_camera: view.world_from_camera,
+            near_mm: view.near_mm,
+            far_mm: view.far_mm,
+        };
+        scene.bvh.primary_hits(&self.grid, &eye, &mut hits);
+        frame.depth_mm.resize(n, 0.0);
         frame
             .depth_mm
-            .par_chunks_mut(w * TILE)
-            .zip(hits.par_chunks_mut(w * TILE))
-            .zip(dirs.par_chunks(w * TILE))
-            .for_each(|((depth_block, hit_block), dir_block)| {
-                view.cast_block(scene, dir_block, w, |i, r| {
-                    hit_block[i] = r.map(|(hit, dir_world)| PixelHit { hit, dir_world });
-                    depth_block[i] = r.map_or(0.0, |(h, _)| h.t_mm * dir_block[i].z);
-                });
+            .par_chunks_mut(w)
+            .zip(hits.par_chunks(w))
+            .zip(dirs.par_chunks(w))
+            .for_each(|((depth_row, hit_row), dir_row)| {
+                for ((depth, hit), d) in depth_row.iter_mut().zip(hit_row).zip(dir_row) {
+                    *depth = hit.map_or(0.0, |h| h.t_mm * d.z);
+                }
             });
 
         if channels.rgb {
@@ -286,7 +274,9 @@ impl CpuRenderer {
                 .zip(dirs.par_chunks(w))
                 .for_each(|((rgb_row, hit_row), dir_row)| {
                     for ((px, slot), &dir) in rgb_row.iter_mut().zip(hit_row).zip(dir_row) {
-                        *px = slot.map_or([0; 3], |p| shade(scene, &p.hit, dir, p.dir_world));
+                        *px = slot.map_or([0; 3], |hit| {
+                            shade(scene, &hit, dir, view.world_from_camera * dir)
+                        });
                     }
                 });
         } else {
@@ -302,8 +292,8 @@ impl CpuRenderer {
                 .zip(hits.par_chunks(w))
                 .for_each(|(row, hit_row)| {
                     for (px, slot) in row.iter_mut().zip(hit_row) {
-                        *px = slot.map_or([0.0; 3], |p| {
-                            (camera_from_world * -hit_normal_world(scene, &p.hit)).to_array()
+                        *px = slot.map_or([0.0; 3], |hit| {
+                            (camera_from_world * -hit_normal_world(scene, &hit)).to_array()
                         });
                     }
                 });
@@ -319,7 +309,7 @@ impl CpuRenderer {
                 .zip(hits.par_chunks(w))
                 .for_each(|(row, hit_row)| {
                     for (px, slot) in row.iter_mut().zip(hit_row) {
-                        *px = slot.map_or(Frame::NO_BRANCH, |p| hit_branch(scene, &p.hit));
+                        *px = slot.map_or(Frame::NO_BRANCH, |hit| hit_branch(scene, &hit));
                     }
                 });
         } else {

@@ -1,0 +1,760 @@
+//! Primary visibility: a whole frame of rays from one eye, found by rasterising the BVH's leaves
+//! into a grid of the camera's pixel rays instead of walking the tree once per ray.
+//!
+//! The pixels are binned by their pinhole coordinates `(x/z, y/z)` in the camera frame. A
+//! straight line in space stays straight there whatever the lens's distortion, so a triangle's
+//! projected box picks every pixel whose ray can reach it. The tree is walked once per frame,
+//! nearer child first, and a node is skipped when its projected box misses the grid or lies
+//! behind every pixel's current hit (a z test over blocks of cells, as in Greene, Kass and
+//! Miller's hierarchical z-buffer, 1993). Each candidate pixel then runs exactly the ray
+//! caster's watertight test, with the same range and the same tie rule. The candidates are a
+//! superset of the triangles its ray can hit (every bound is widened past the f32 rounding), so
+//! each pixel's result equals [`Bvh::intersect_range`] bit for bit, and the traversal order
+//! cannot show through.
+//!
+//! Pixels whose rays lie too far from the optical axis for the grid ([`MIN_GRID_Z`]) are cast one
+//! by one with [`Bvh::intersect_range`].
+
+use glam::{Mat3, Vec3};
+use rayon::prelude::*;
+use wide::f32x4;
+
+use super::triangle::WatertightRay;
+use super::{Bvh, BvhNode, Hit, STACK};
+
+/// Unit rays with a smaller camera-frame z (more than ≈ 75° off axis) stay out of the grid: their
+/// pinhole coordinates grow without bound towards 90°, which would stretch the grid. They are
+/// cast one by one.
+pub const MIN_GRID_Z: f32 = 0.25;
+
+/// Vertical strips of the grid that are rasterised on their own (in parallel). A fixed count,
+/// so that the work does not depend on the thread count (the result would not either).
+const STRIPS: usize = 8;
+
+/// Side of a z-test block, in cells.
+const BLOCK: usize = 8;
+
+/// A node whose projected box covers more blocks than this is entered without the z test (it is
+/// near the eye, and such nodes are rarely hidden).
+const MAX_TEST_BLOCKS: usize = 64;
+
+/// Most grid cells; a finer grid would cost more memory than it saves.
+const MAX_CELLS: usize = 1 << 22;
+
+/// Where a frame's rays start and where they may hit: the eye, the camera's orientation and the
+/// camera-z clip planes.
+#[derive(Clone, Copy, Debug)]
+pub struct PrimaryView {
+    /// The eye (every ray's origin), world millimetres.
+    pub origin_mm: Vec3,
+    /// The camera's orientation: maps camera-frame rays to the world.
+    pub world_from_camera: Mat3,
+    /// Nearest camera z a hit may have, mm (> 0).
+    pub near_mm: f32,
+    /// Farthest camera z a hit may have, mm.
+    pub far_mm: f32,
+}
+
+/// A camera's pixel rays binned for [`Bvh::primary_hits`]: built once per camera (resolution and
+/// lens), reused for every pose.
+#[derive(Clone, Debug)]
+pub struct PrimaryGrid {
+    /// Every pixel's unit camera ray, row-major.
+    dirs_camera: Vec<Vec3>,
+    /// Pinhole x of the grid's left edge and y of its top edge.
+    x0: f32,
+    y0: f32,
+    /// Cells per unit of pinhole coordinate.
+    inv_cell: f32,
+    rows: usize,
+    strips: Vec<Strip>,
+    /// Slot `s` of strip order: pixel, unit camera ray and pinhole coordinates.
+    slot_pixel: Vec<u32>,
+    slot_dir: Vec<Vec3>,
+    slot_xn: Vec<f32>,
+    slot_yn: Vec<f32>,
+    /// Pixels with a ray but outside the grid: cast one by one.
+    loose: Vec<u32>,
+}
+
+/// Grid columns `col0..col0 + cols`, whose cells (row-major within the strip) hold slots
+/// `cell_start[k]..cell_start[k + 1]` for local cell `k`.
+#[derive(Clone, Debug)]
+struct Strip {
+    col0: usize,
+    cols: usize,
+    /// `rows·cols + 1` slot offsets (global slot indices).
+    cell_start: Vec<u32>,
+    rows: usize,
+    block_cols: usize,
+    block_rows: usize,
+}
+
+impl Strip {
+    fn slot_range(&self) -> std::ops::Range<usize> {
+        let first = self.cell_start.first().copied().unwrap_or(0) as usize;
+        let last = self.cell_start.last().copied().unwrap_or(0) as usize;
+        first..last
+    }
+}
+
+/// The camera-frame rays a pixel's ray test uses: `None` where the pixel sees nothing (the ray
+/// caster's rule: a NaN or non-positive z).
+fn usable(d: Vec3) -> bool {
+    !(d.z.is_nan() || d.z <= 0.0)
+}
+
+/// The median of `values` (0 when empty); sorts them.
+fn median(values: &mut [f32]) -> f32 {
+    if values.is_empty() {
+        return 0.0;
+    }
+    values.sort_unstable_by(f32::total_cmp);
+    values[values.len() / 2]
+}
+
+impl PrimaryGrid {
+    /// Bins a camera's unit pixel rays (`width` per row, camera frame; a zero, NaN or backward
+    /// ray means the pixel sees nothing).
+    pub fn new(dirs_camera: &[Vec3], width: usize) -> PrimaryGrid {
+        let width = width.max(1);
+        let in_grid = |d: Vec3| d.z >= MIN_GRID_Z && d.is_finite();
+        let mut loose = Vec::new();
+        let (mut x_min, mut x_max, mut y_min, mut y_max) = (f32::MAX, f32::MIN, f32::MAX, f32::MIN);
+        for (i, &d) in dirs_camera.iter().enumerate() {
+            if in_grid(d) {
+                let (x, y) = (d.x / d.z, d.y / d.z);
+                x_min = x_min.min(x);
+                x_max = x_max.max(x);
+                y_min = y_min.min(y);
+                y_max = y_max.max(y);
+            } else if usable(d) {
+                loose.push(i as u32);
+            }
+        }
+        // Cell side: the median spacing of neighbouring pixels, so that a cell holds about one
+        // pixel where they are densest.
+        let pinhole = |d: Vec3| in_grid(d).then(|| (d.x / d.z, d.y / d.z));
+        let pinholes: Vec<Option<(f32, f32)>> = dirs_camera.iter().map(|&d| pinhole(d)).collect();
+        let mut dx = Vec::new();
+        let mut dy = Vec::new();
+        for (i, &p) in pinholes.iter().enumerate() {
+            let Some((x, y)) = p else { continue };
+            if (i + 1) % width != 0
+                && let Some(&Some((x1, _))) = pinholes.get(i + 1)
+            {
+                dx.push((x1 - x).abs());
+            }
+            if let Some(&Some((_, y1))) = pinholes.get(i + width) {
+                dy.push((y1 - y).abs());
+            }
+        }
+        let spacing = median(&mut dx).min(median(&mut dy));
+        let mut cell = if spacing.is_finite() && spacing > 0.0 {
+            spacing
+        } else {
+            1.0
+        };
+        if x_min > x_max {
+            (x_min, x_max, y_min, y_max) = (0.0, 0.0, 0.0, 0.0);
+        }
+        let dims = |cell: f32| {
+            (
+                ((x_max - x_min) / cell) as usize + 1,
+                ((y_max - y_min) / cell) as usize + 1,
+            )
+        };
+        while dims(cell).0.saturating_mul(dims(cell).1) > MAX_CELLS {
+            cell *= 1.5;
+        }
+        let (cols, rows) = dims(cell);
+        let inv_cell = 1.0 / cell;
+        let (x0, y0) = (x_min, y_min);
+        let cell_of = |x: f32, y: f32| -> (usize, usize) {
+            let c = (((x - x0) * inv_cell) as usize).min(cols - 1);
+            let r = (((y - y0) * inv_cell) as usize).min(rows - 1);
+            (c, r)
+        };
+
+        // Strips of about equal pixel counts.
+        let mut per_col = vec![0usize; cols];
+        for &(x, y) in pinholes.iter().flatten() {
+            per_col[cell_of(x, y).0] += 1;
+        }
+        let total: usize = per_col.iter().sum();
+        let mut bounds = vec![0usize];
+        let mut seen = 0;
+        for (c, &n) in per_col.iter().enumerate() {
+            seen += n;
+            let next = bounds.len();
+            if next < STRIPS && seen * STRIPS >= next * total && c + 1 < cols {
+                bounds.push(c + 1);
+            }
+        }
+        bounds.push(cols);
+        bounds.dedup();
+
+        // Counting sort of the pixels into strip order: strip by strip, cells row-major.
+        let mut strip_of_col = vec![0usize; cols];
+        let mut strip_base = Vec::new();
+        let mut base = 0;
+        for (s, pair) in bounds.windows(2).enumerate() {
+            strip_of_col[pair[0]..pair[1]].fill(s);
+            strip_base.push(base);
+            base += rows * (pair[1] - pair[0]);
+        }
+        let order_of = |c: usize, r: usize| {
+            let s = strip_of_col[c];
+            let (col0, col1) = (bounds[s], bounds[s + 1]);
+            strip_base[s] + r * (col1 - col0) + (c - col0)
+        };
+        let mut start = vec![0u32; base + 1];
+        for &(x, y) in pinholes.iter().flatten() {
+            let (c, r) = cell_of(x, y);
+            start[order_of(c, r) + 1] += 1;
+        }
+        for k in 0..base {
+            start[k + 1] += start[k];
+        }
+        let mut fill: Vec<u32> = start[..base].to_vec();
+        let mut slot_pixel = vec![0u32; total];
+        let mut slot_dir = vec![Vec3::ZERO; total];
+        let mut slot_xn = vec![0f32; total];
+        let mut slot_yn = vec![0f32; total];
+        for (i, (&p, &d)) in pinholes.iter().zip(dirs_camera).enumerate() {
+            let Some((x, y)) = p else { continue };
+            let (c, r) = cell_of(x, y);
+            let k = order_of(c, r);
+            let s = fill[k] as usize;
+            fill[k] += 1;
+            slot_pixel[s] = i as u32;
+            slot_dir[s] = d;
+            slot_xn[s] = x;
+            slot_yn[s] = y;
+        }
+        let strips = bounds
+            .windows(2)
+            .enumerate()
+            .map(|(s, pair)| {
+                let strip_cols = pair[1] - pair[0];
+                let first = strip_base[s];
+                Strip {
+                    col0: pair[0],
+                    cols: strip_cols,
+                    cell_start: start[first..=first + rows * strip_cols].to_vec(),
+                    rows,
+                    block_cols: strip_cols.div_ceil(BLOCK),
+                    block_rows: rows.div_ceil(BLOCK),
+                }
+            })
+            .collect();
+        PrimaryGrid {
+            dirs_camera: dirs_camera.to_vec(),
+            x0,
+            y0,
+            inv_cell,
+            rows,
+            strips,
+            slot_pixel,
+            slot_dir,
+            slot_xn,
+            slot_yn,
+            loose,
+        }
+    }
+
+    /// Pixels in the frame (the length [`Bvh::primary_hits`] fills).
+    pub fn pixel_count(&self) -> usize {
+        self.dirs_camera.len()
+    }
+
+    /// Pixels with a ray that is cast one by one (more than [`MIN_GRID_Z`] off axis).
+    pub fn loose_count(&self) -> usize {
+        self.loose.len()
+    }
+
+    /// Column and row range of the cells a pinhole box `[x_lo, x_hi] × [y_lo, y_hi]` overlaps
+    /// within `strip`; `None` when it overlaps none. Consistent with the binning: a slot whose
+    /// coordinates lie in the box lies in a returned cell (the same monotone rounding).
+    #[inline(always)]
+    fn cell_range(
+        &self,
+        strip: &Strip,
+        [x_lo, x_hi, y_lo, y_hi]: [f32; 4],
+    ) -> Option<(usize, usize, usize, usize)> {
+        let fx_lo = (x_lo - self.x0) * self.inv_cell;
+        let fx_hi = (x_hi - self.x0) * self.inv_cell;
+        let fy_lo = (y_lo - self.y0) * self.inv_cell;
+        let fy_hi = (y_hi - self.y0) * self.inv_cell;
+        // NaN bounds fail every comparison and so are treated as covering everything below.
+        if fx_hi < 0.0 || fy_hi < 0.0 {
+            return None;
+        }
+        let col_end = strip.col0 + strip.cols;
+        let c_lo = if fx_lo > 0.0 { fx_lo as usize } else { 0 };
+        let c_hi = if fx_hi < col_end as f32 {
+            fx_hi as usize
+        } else {
+            col_end - 1
+        };
+        let r_lo = if fy_lo > 0.0 { fy_lo as usize } else { 0 };
+        let r_hi = if fy_hi < self.rows as f32 {
+            fy_hi as usize
+        } else {
+            self.rows - 1
+        };
+        let c_lo = c_lo.max(strip.col0);
+        if c_lo > c_hi || r_lo > r_hi || c_lo >= col_end {
+            return None;
+        }
+        Some((c_lo - strip.col0, c_hi - strip.col0, r_lo, r_hi))
+    }
+}
+
+/// What the frame's rays share, with the bounds the culling tests use.
+struct Frustum {
+    origin: Vec3,
+    world_from_camera: Mat3,
+    camera_from_world: Mat3,
+    /// `|camera_from_world|`, element-wise: maps a box's half extents.
+    abs_camera_from_world: Mat3,
+    near_mm: f32,
+    far_mm: f32,
+    /// Points nearer than this (camera z) cannot be hit; a little inside the near plane.
+    z_clip: f32,
+    /// Points farther than this cannot be hit.
+    z_far: f32,
+    /// Bound on the absolute rounding of a camera-frame coordinate, mm.
+    eps_mm: f32,
+}
+
+/// Relative slack on pinhole coordinates and on camera z, far above f32 rounding.
+const REL: f32 = 1e-5;
+
+/// A camera-frame box, centre and half extents.
+#[derive(Clone, Copy)]
+struct CamBox {
+    centre: Vec3,
+    half: Vec3,
+}
+
+impl Frustum {
+    #[inline(always)]
+    fn cam_box(&self, node: &BvhNode) -> CamBox {
+        let lo = Vec3::from_array(node.min);
+        let hi = Vec3::from_array(node.max);
+        CamBox {
+            centre: self.camera_from_world * ((lo + hi) * 0.5 - self.origin),
+            half: self.abs_camera_from_world * ((hi - lo) * 0.5),
+        }
+    }
+
+    /// The pinhole box of camera-frame points with `z ∈ [z_lo, z_hi]` (`z_lo > 0`) and the
+    /// given x and y ranges, widened for rounding.
+    #[inline(always)]
+    fn pinhole_box(&self, x: [f32; 2], y: [f32; 2], z_lo: f32, z_hi: f32) -> [f32; 4] {
+        let lower = |v: f32| if v >= 0.0 { v / z_hi } else { v / z_lo };
+        let upper = |v: f32| if v >= 0.0 { v / z_lo } else { v / z_hi };
+        let (x_lo, x_hi, y_lo, y_hi) = (lower(x[0]), upper(x[1]), lower(y[0]), upper(y[1]));
+        let m = REL * (1.0 + x_lo.abs().max(x_hi.abs()).max(y_lo.abs()).max(y_hi.abs()));
+        [x_lo - m, x_hi + m, y_lo - m, y_hi + m]
+    }
+}
+
+/// One strip's per-frame state, in its slots' order.
+struct StripState {
+    rays: Vec<WatertightRay>,
+    /// Camera z of each slot's unit ray.
+    dz: Vec<f32>,
+    t_min: Vec<f32>,
+    best_t: Vec<f32>,
+    /// Hit triangle (`u32::MAX`: none yet) and its barycentrics.
+    best: Vec<(u32, f32, f32)>,
+    /// Camera z of the best hit (∞: none yet).
+    z: Vec<f32>,
+    /// Farthest best hit per block (−∞ for a block without pixels), valid unless `dirty`.
+    block_far: Vec<f32>,
+    dirty: Vec<bool>,
+}
+
+impl Bvh {
+    /// Closest hits of every pixel ray of `grid` seen from `view`: `hits[i]` gets exactly what
+    /// `intersect_range(origin_mm, world_from_camera · d, near_mm / d.z, far_mm / d.z)` returns
+    /// for pixel `i`'s unit camera ray `d` (and `None` where the pixel sees nothing). `hits`
+    /// should hold [`PrimaryGrid::pixel_count`] entries; a shorter slice is filled ray by ray,
+    /// extra entries are left alone. Parallel over the grid's strips; the result does not depend
+    /// on the thread count.
+    pub fn primary_hits(&self, grid: &PrimaryGrid, view: &PrimaryView, hits: &mut [Option<Hit>]) {
+        let &PrimaryView {
+            origin_mm: origin,
+            world_from_camera,
+            near_mm,
+            far_mm,
+        } = view;
+        let dirs_camera = &grid.dirs_camera;
+        let n = dirs_camera.len().min(hits.len());
+        let cast = |d: Vec3| {
+            if !usable(d) {
+                return None;
+            }
+            let inv_z = 1.0 / d.z;
+            self.intersect_range(
+                origin,
+                world_from_camera * d,
+                near_mm * inv_z,
+                far_mm * inv_z,
+            )
+        };
+        let finite = origin.is_finite()
+            && world_from_camera.is_finite()
+            && near_mm.is_finite()
+            && far_mm.is_finite()
+            && near_mm > 0.0;
+        if !finite || n < dirs_camera.len() || self.nodes.is_empty() {
+            // Nothing the grid's bounds can be trusted with: ray by ray is the definition.
+            for (hit, &d) in hits[..n].iter_mut().zip(dirs_camera) {
+                *hit = cast(d);
+            }
+            return;
+        }
+        let camera_from_world = world_from_camera.transpose();
+        let abs = Mat3::from_cols(
+            camera_from_world.x_axis.abs(),
+            camera_from_world.y_axis.abs(),
+            camera_from_world.z_axis.abs(),
+        );
+        let root = &self.nodes[0];
+        let reach = (Vec3::from_array(root.min) - origin)
+            .abs()
+            .max((Vec3::from_array(root.max) - origin).abs())
+            .max_element();
+        // Each camera-frame coordinate is a few f32 operations on values up to `reach`.
+        let eps_mm = 1e-4 + 8.0 * f32::EPSILON * reach;
+        let view = Frustum {
+            origin,
+            world_from_camera,
+            camera_from_world,
+            abs_camera_from_world: abs,
+            near_mm,
+            far_mm,
+            z_clip: near_mm * (1.0 - 1e-4) - eps_mm,
+            z_far: far_mm * (1.0 + 1e-4) + eps_mm,
+            eps_mm,
+        };
+        hits[..n].fill(None);
+        let results: Vec<StripState> = grid
+            .strips
+            .par_iter()
+            .map(|strip| self.rasterise_strip(grid, strip, &view))
+            .collect();
+        for (strip, state) in grid.strips.iter().zip(&results) {
+            for (k, slot) in strip.slot_range().enumerate() {
+                let (triangle, u, v) = state.best[k];
+                if triangle != u32::MAX {
+                    hits[grid.slot_pixel[slot] as usize] = Some(Hit {
+                        t_mm: state.best_t[k],
+                        triangle,
+                        u,
+                        v,
+                    });
+                }
+            }
+        }
+        for &i in &grid.loose {
+            hits[i as usize] = cast(dirs_camera[i as usize]);
+        }
+    }
+
+    /// Rasterises the tree into one strip of the grid.
+    fn rasterise_strip(&self, grid: &PrimaryGrid, strip: &Strip, view: &Frustum) -> StripState {
+        let range = strip.slot_range();
+        let dirs = &grid.slot_dir[range.clone()];
+        let mut state = StripState {
+            rays: dirs
+                .iter()
+                .map(|&d| WatertightRay::new(view.origin, view.world_from_camera * d))
+                .collect(),
+            dz: dirs.iter().map(|d| d.z).collect(),
+            t_min: dirs.iter().map(|d| view.near_mm * (1.0 / d.z)).collect(),
+            best_t: dirs.iter().map(|d| view.far_mm * (1.0 / d.z)).collect(),
+            best: vec![(u32::MAX, 0.0, 0.0); dirs.len()],
+            z: vec![f32::INFINITY; dirs.len()],
+            block_far: vec![f32::INFINITY; strip.block_cols * strip.block_rows],
+            dirty: vec![true; strip.block_cols * strip.block_rows],
+        };
+        let first_slot = range.start;
+        let nodes = &self.nodes;
+        let mut stack: Vec<(u32, CamBox)> = Vec::with_capacity(STACK);
+        stack.push((0, view.cam_box(&nodes[0])));
+        while let Some((index, cam)) = stack.pop() {
+            if !self.node_may_be_seen(grid, strip, view, &mut state, first_slot, cam) {
+                continue;
+            }
+            let node = &nodes[index as usize];
+            if node.count > 0 {
+                let first = node.left_or_first as usize;
+                for tri in &self.triangles[first..first + node.count as usize] {
+                    rasterise_triangle(grid, strip, view, &mut state, first_slot, tri);
+                }
+                continue;
+            }
+            let l = node.left_or_first as usize;
+            let (left, right) = (view.cam_box(&nodes[l]), view.cam_box(&nodes[l + 1]));
+            // Nearer child on top of the stack, so that it fills the z test first.
+            let left_first = left.centre.z - left.half.z <= right.centre.z - right.half.z;
+            let (near, far) = if left_first {
+                ((l, left), (l + 1, right))
+            } else {
+                ((l + 1, right), (l, left))
+            };
+            stack.push((far.0 as u32, far.1));
+            stack.push((near.0 as u32, near.1));
+        }
+        state
+    }
+
+    /// False when no pixel of the strip can see anything inside the node's box: it lies outside
+    /// the clip range, outside the strip's cells, or behind every hit found so far there.
+    #[inline(always)]
+    fn node_may_be_seen(
+        &self,
+        grid: &PrimaryGrid,
+        strip: &Strip,
+        view: &Frustum,
+        state: &mut StripState,
+        first_slot: usize,
+        cam: CamBox,
+    ) -> bool {
+        let e = view.eps_mm;
+        let lo = cam.centre - cam.half - Vec3::splat(e);
+        let hi = cam.centre + cam.half + Vec3::splat(e);
+        if hi.z < view.z_clip || lo.z > view.z_far {
+            return false;
+        }
+        if lo.z <= view.z_clip {
+            // Around the eye: no pinhole bound.
+            return true;
+        }
+        let bounds = view.pinhole_box([lo.x, hi.x], [lo.y, hi.y], lo.z, hi.z);
+        let Some((c0, c1, r0, r1)) = grid.cell_range(strip, bounds) else {
+            return false;
+        };
+        let (b_c0, b_c1, b_r0, b_r1) = (c0 / BLOCK, c1 / BLOCK, r0 / BLOCK, r1 / BLOCK);
+        if (b_c1 - b_c0 + 1) * (b_r1 - b_r0 + 1) > MAX_TEST_BLOCKS {
+            return true;
+        }
+        for b_r in b_r0..=b_r1 {
+            for b_c in b_c0..=b_c1 {
+                let far = block_far(strip, state, first_slot, b_c, b_r);
+                if far * (1.0 + REL) >= lo.z {
+                    return true;
+                }
+            }
+        }
+        false
+    }
+}
+
+/// The farthest best hit of block `(b_c, b_r)` (∞ while a pixel has none, −∞ without pixels).
+#[inline]
+fn block_far(
+    strip: &Strip,
+    state: &mut StripState,
+    first_slot: usize,
+    b_c: usize,
+    b_r: usize,
+) -> f32 {
+    let b = b_r * strip.block_cols + b_c;
+    if state.dirty[b] {
+        let mut far = f32::NEG_INFINITY;
+        let c0 = b_c * BLOCK;
+        let c1 = (c0 + BLOCK).min(strip.cols);
+        for r in b_r * BLOCK..(b_r * BLOCK + BLOCK).min(strip.rows) {
+            let s0 = strip.cell_start[r * strip.cols + c0] as usize - first_slot;
+            let s1 = strip.cell_start[r * strip.cols + c1] as usize - first_slot;
+            for &z in &state.z[s0..s1] {
+                far = far.max(z);
+            }
+        }
+        state.block_far[b] = far;
+        state.dirty[b] = false;
+    }
+    state.block_far[b]
+}
+
+/// A projected triangle's edge lines, `a·x + b·y + c ≥ limit` inside (oriented by its winding):
+/// a cheaper first test than the watertight one, widened by a distance.
+struct Edges {
+    lines: [[f32; 4]; 3],
+}
+
+impl Edges {
+    /// Lines that pass every finite point (for triangles across the clip plane).
+    const ANY: Edges = Edges {
+        lines: [[0.0, 0.0, 0.0, -1.0]; 3],
+    };
+
+    /// The edges of the pinhole triangle `q`, passing points within `slack` of it; `None` when it
+    /// is too thin to orient (the box alone then decides).
+    #[inline(always)]
+    fn new(q: [(f32, f32); 3], slack: f32) -> Option<Edges> {
+        let line = |(x0, y0): (f32, f32), (x1, y1): (f32, f32)| {
+            let (ex, ey) = (x1 - x0, y1 - y0);
+            // Inside is the left for a counter-clockwise triangle; `c` rounds by far less than
+            // the slack (which is ≥ 1e-5 of the coordinates).
+            [
+                -ey,
+                ex,
+                ey * x0 - ex * y0,
+                -slack * (ex * ex + ey * ey).sqrt(),
+            ]
+        };
+        let mut lines = [line(q[0], q[1]), line(q[1], q[2]), line(q[2], q[0])];
+        let area2 = lines[0][0] * q[2].0 + lines[0][1] * q[2].1 + lines[0][2];
+        let perimeter = lines.iter().map(|l| -l[3]).sum::<f32>();
+        // A NaN area (from a degenerate corner) also leaves the edges out.
+        if area2.abs().partial_cmp(&(perimeter * slack)) != Some(std::cmp::Ordering::Greater) {
+            return None;
+        }
+        if area2 < 0.0 {
+            for l in &mut lines {
+                l[0] = -l[0];
+                l[1] = -l[1];
+                l[2] = -l[2];
+            }
+        }
+        Some(Edges { lines })
+    }
+}
+
+/// Tests one triangle against every pixel of the strip whose ray may reach it.
+#[inline(always)]
+fn rasterise_triangle(
+    grid: &PrimaryGrid,
+    strip: &Strip,
+    view: &Frustum,
+    state: &mut StripState,
+    first_slot: usize,
+    tri: &super::BvhTriangle,
+) {
+    let (a, b, c) = super::corners(tri);
+    let m = view.camera_from_world;
+    let p = [
+        m * (a - view.origin),
+        m * (b - view.origin),
+        m * (c - view.origin),
+    ];
+    let e = view.eps_mm;
+    let z_lo = p[0].z.min(p[1].z).min(p[2].z) - e;
+    let z_hi = p[0].z.max(p[1].z).max(p[2].z) + e;
+    if z_hi < view.z_clip || z_lo > view.z_far {
+        return;
+    }
+    let (bounds, edges) = if z_lo > view.z_clip {
+        let q = p.map(|v| (v.x / v.z, v.y / v.z));
+        let x = [
+            q[0].0.min(q[1].0).min(q[2].0),
+            q[0].0.max(q[1].0).max(q[2].0),
+        ];
+        let y = [
+            q[0].1.min(q[1].1).min(q[2].1),
+            q[0].1.max(q[1].1).max(q[2].1),
+        ];
+        // A corner may be off by `e` in each coordinate: its pinhole point by ≤ e(1 + |n|)/z.
+        let spread = x[0].abs().max(x[1].abs()).max(y[0].abs()).max(y[1].abs());
+        let m = e * (1.0 + spread) / z_lo + REL * (1.0 + spread);
+        (
+            [x[0] - m, x[1] + m, y[0] - m, y[1] + m],
+            Edges::new(q, 2.0 * m),
+        )
+    } else {
+        // Across the clip plane: the part that can be hit lies at z ≥ z_clip, inside the
+        // corners there and the edges' crossings of the plane.
+        let zc = view.z_clip;
+        let mut x = [f32::MAX, f32::MIN];
+        let mut y = [f32::MAX, f32::MIN];
+        let mut add = |q: Vec3, z: f32| {
+            let (qx, qy) = (q.x / z, q.y / z);
+            x = [x[0].min(qx), x[1].max(qx)];
+            y = [y[0].min(qy), y[1].max(qy)];
+        };
+        for k in 0..3 {
+            let (q0, q1) = (p[k], p[(k + 1) % 3]);
+            if q0.z >= zc {
+                add(q0, q0.z);
+            }
+            if (q0.z < zc) != (q1.z < zc) {
+                let s = (zc - q0.z) / (q1.z - q0.z);
+                add(q0 + (q1 - q0) * s, zc);
+            }
+        }
+        if x[0] > x[1] {
+            return;
+        }
+        let spread = x[0].abs().max(x[1].abs()).max(y[0].abs()).max(y[1].abs());
+        // The crossings carry the rounding of an interpolation too: a wider margin.
+        let m = 4.0 * e * (1.0 + spread) / zc + 1e-3 * (1.0 + spread);
+        ([x[0] - m, x[1] + m, y[0] - m, y[1] + m], None)
+    };
+    let Some((c0, c1, r0, r1)) = grid.cell_range(strip, bounds) else {
+        return;
+    };
+    let [bx0, bx1, by0, by1] = bounds;
+    let box_lo = [f32x4::splat(bx0), f32x4::splat(by0)];
+    let box_hi = [f32x4::splat(bx1), f32x4::splat(by1)];
+    let floor = f32x4::splat(z_lo.max(0.0) * (1.0 - REL));
+    let lines = edges
+        .unwrap_or(Edges::ANY)
+        .lines
+        .map(|l| l.map(f32x4::splat));
+    // The strip's slots, indexed from its first.
+    let slots = strip.slot_range();
+    let (slot_xn, slot_yn) = (&grid.slot_xn[slots.clone()], &grid.slot_yn[slots.clone()]);
+
+    for r in r0..=r1 {
+        let row = r * strip.cols;
+        let s0 = strip.cell_start[row + c0] as usize - first_slot;
+        let s1 = strip.cell_start[row + c1 + 1] as usize - first_slot;
+        let mut touched = false;
+        let mut s = s0;
+        while s < s1 {
+            let lanes = (s1 - s).min(4);
+            let (mut xs, mut ys, mut zs) = ([f32::NAN; 4], [f32::NAN; 4], [0f32; 4]);
+            xs[..lanes].copy_from_slice(&slot_xn[s..s + lanes]);
+            ys[..lanes].copy_from_slice(&slot_yn[s..s + lanes]);
+            zs[..lanes].copy_from_slice(&state.z[s..s + lanes]);
+            let (x, y) = (f32x4::from(xs), f32x4::from(ys));
+            // NaN padding fails every comparison.
+            let mut inside = x.simd_ge(box_lo[0])
+                & x.simd_le(box_hi[0])
+                & y.simd_ge(box_lo[1])
+                & y.simd_le(box_hi[1])
+                // Nearer than the whole triangle already: it cannot win.
+                & f32x4::from(zs).simd_ge(floor);
+            for line in &lines {
+                inside &= (line[0] * x + line[1] * y + line[2]).simd_ge(line[3]);
+            }
+            let mut mask = inside.to_bitmask();
+            while mask != 0 {
+                let k = s + mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                let best_t = state.best_t[k];
+                if let Some(h) = state.rays[k].intersect(a, b, c, state.t_min[k], best_t) {
+                    let best = state.best[k].0;
+                    if h.t < best_t || best == u32::MAX || tri.triangle < best {
+                        state.best_t[k] = h.t;
+                        state.best[k] = (tri.triangle, h.u, h.v);
+                        state.z[k] = h.t * state.dz[k];
+                        touched = true;
+                    }
+                }
+            }
+            s += lanes;
+        }
+        if touched {
+            // Which cells of the run changed is not tracked: every block it spans is redone.
+            let b_row = (r / BLOCK) * strip.block_cols;
+            state.dirty[b_row + c0 / BLOCK..=b_row + c1 / BLOCK].fill(true);
+        }
+    }
+}
