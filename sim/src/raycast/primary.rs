@@ -501,7 +501,8 @@ impl Bvh {
             let l = node.left_or_first as usize;
             let (left, right) = (view.cam_box(&nodes[l]), view.cam_box(&nodes[l + 1]));
             // Nearer child on top of the stack, so that it fills the z test first.
-            let left_first = left.centre.z - left.half.z <= right.centre.z - right.half.z;
+            let left_first = super::box_distance_squared(&nodes[l], view.origin)
+                <= super::box_distance_squared(&nodes[l + 1], view.origin);
             let (near, far) = if left_first {
                 ((l, left), (l + 1, right))
             } else {
