@@ -720,18 +720,27 @@ fn rasterise_triangle(
         let mut s = s0;
         while s < s1 {
             let lanes = (s1 - s).min(4);
-            let (mut xs, mut ys, mut zs) = ([f32::NAN; 4], [f32::NAN; 4], [0f32; 4]);
-            xs[..lanes].copy_from_slice(&slot_xn[s..s + lanes]);
-            ys[..lanes].copy_from_slice(&slot_yn[s..s + lanes]);
-            zs[..lanes].copy_from_slice(&state.z[s..s + lanes]);
-            let (x, y) = (f32x4::from(xs), f32x4::from(ys));
+            // Whole groups of four load as one; the run's last group is padded.
+            let load = |values: &[f32], pad: f32| -> f32x4 {
+                match <[f32; 4]>::try_from(&values[s..s + lanes]) {
+                    Ok(four) => f32x4::from(four),
+                    Err(_) => f32x4::from(std::array::from_fn::<f32, 4, _>(|k| {
+                        if k < lanes { values[s + k] } else { pad }
+                    })),
+                }
+            };
+            let (x, y, zs) = (
+                load(slot_xn, f32::NAN),
+                load(slot_yn, f32::NAN),
+                load(&state.z, 0.0),
+            );
             // NaN padding fails every comparison.
             let mut inside = x.simd_ge(box_lo[0])
                 & x.simd_le(box_hi[0])
                 & y.simd_ge(box_lo[1])
                 & y.simd_le(box_hi[1])
                 // Nearer than the whole triangle already: it cannot win.
-                & f32x4::from(zs).simd_ge(floor);
+                & zs.simd_ge(floor);
             for line in &lines {
                 inside &= (line[0] * x + line[1] * y + line[2]).simd_ge(line[3]);
             }
