@@ -27,7 +27,7 @@ use bronchosim::anatomy::{AirwayTree, TreeParams, grow};
 use bronchosim::camera::Camera;
 use bronchosim::mesh::{MeshParams, build};
 use bronchosim::pose::Pose;
-use bronchosim::raycast::Bvh;
+use bronchosim::raycast::{Bvh, PrimaryGrid, PrimaryView};
 use bronchosim::render::{
     Appearance, Channels, CpuRenderer, DepthRenderer, Frame, MucosaTexture, Scene, TextureParams,
 };
@@ -63,24 +63,42 @@ fn poses(tree: &AirwayTree) -> Vec<Pose> {
 }
 
 /// The traversals the A/B compares, in its print order.
-const AB_MODES: [&str; 4] = [
+const AB_MODES: [&str; 5] = [
     "packets, binary tree + interval test (intersect_packet)",
     "packets, binary tree (intersect_packet_binary)",
     "single rays, wide tree (intersect_range)",
     "single rays, binary tree (intersect_range_binary)",
+    "whole frame, rasterised primary visibility (primary_hits)",
 ];
 
 /// A/B of the traversals on one thread at `side`×`side` (the default camera scaled), interleaved
 /// so that load drift hits all alike: CPU ms per frame for each of [`AB_MODES`].
-fn ab(scene: &Scene, poses: &[Pose], side: u32) -> [f64; AB_MODES.len()] {
+fn ab(
+    scene: &Scene,
+    poses: &[Pose],
+    side: u32,
+    one_thread: &rayon::ThreadPool,
+) -> [f64; AB_MODES.len()] {
     let camera = Camera::default_bronchoscope()
         .scaled(side, side)
         .expect("the default camera scales");
     let rays = bronchosim::camera::RayTable::new(&camera);
     let w = camera.width as usize;
     let h = camera.height as usize;
-    let cast = |pose: &Pose, mode: usize| {
+    let grid = PrimaryGrid::new(&rays.dirs_camera, w);
+    let mut frame_hits = vec![None; w * h];
+    let mut cast = |pose: &Pose, mode: usize| {
         let rot = glam::Mat3::from_quat(pose.rotation);
+        if mode == 4 {
+            let view = PrimaryView {
+                origin_mm: pose.translation_mm,
+                world_from_camera: rot,
+                near_mm: camera.near_mm as f32,
+                far_mm: camera.far_mm as f32,
+            };
+            one_thread.install(|| scene.bvh.primary_hits(&grid, &view, &mut frame_hits));
+            return frame_hits.iter().flatten().map(|h| h.t_mm).sum::<f32>();
+        }
         let mut sum = 0f32;
         for ty in (0..h).step_by(4) {
             for tx in (0..w).step_by(4) {
@@ -168,8 +186,15 @@ fn bench_render(c: &mut Criterion) {
             Some(side) if side > 1 => vec![side],
             _ => vec![16, 32, 256],
         };
+        // `primary_hits` runs its strips on rayon: here on a pool whose one thread is this one,
+        // so that they run here (and on this thread's CPU clock), like the other modes.
+        let one_thread = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .use_current_thread()
+            .build()
+            .expect("a one-thread pool");
         for side in sides {
-            ab(&scene, &poses, side);
+            ab(&scene, &poses, side, &one_thread);
         }
         return;
     }

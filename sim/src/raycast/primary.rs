@@ -38,6 +38,10 @@ const BLOCK: usize = 8;
 /// near the eye, and such nodes are rarely hidden).
 const MAX_TEST_BLOCKS: usize = 64;
 
+/// A node whose projected box covers at most this many cells is tested against each pixel's
+/// hit rather than the blocks'.
+const MAX_TEST_CELLS: usize = 64;
+
 /// Most grid cells; a finer grid would cost more memory than it saves.
 const MAX_CELLS: usize = 1 << 22;
 
@@ -532,14 +536,39 @@ impl Bvh {
         if hi.z < view.z_clip || lo.z > view.z_far {
             return false;
         }
-        if lo.z <= view.z_clip {
-            // Around the eye: no pinhole bound.
+        // Only the part in front of the clip plane can be hit: a box around the eye is bounded
+        // by that part (which may still cover the whole grid).
+        let z_near = lo.z.max(view.z_clip);
+        if z_near <= 0.0 {
             return true;
         }
-        let bounds = view.pinhole_box([lo.x, hi.x], [lo.y, hi.y], lo.z, hi.z);
+        let bounds = view.pinhole_box([lo.x, hi.x], [lo.y, hi.y], z_near, hi.z);
         let Some((c0, c1, r0, r1)) = grid.cell_range(strip, bounds) else {
             return false;
         };
+        if (c1 - c0 + 1) * (r1 - r0 + 1) <= MAX_TEST_CELLS {
+            // A small box: the pixels themselves, which a block's farthest hit (often a deep
+            // lumen beside a near wall) would hide.
+            let [x_lo, x_hi, y_lo, y_hi] = bounds;
+            let (slot_xn, slot_yn) = (&grid.slot_xn[first_slot..], &grid.slot_yn[first_slot..]);
+            for r in r0..=r1 {
+                let row = r * strip.cols;
+                let s0 = strip.cell_start[row + c0] as usize - first_slot;
+                let s1 = strip.cell_start[row + c1 + 1] as usize - first_slot;
+                for s in s0..s1 {
+                    let (x, y) = (slot_xn[s], slot_yn[s]);
+                    if x >= x_lo
+                        && x <= x_hi
+                        && y >= y_lo
+                        && y <= y_hi
+                        && state.z[s] * (1.0 + REL) >= z_near
+                    {
+                        return true;
+                    }
+                }
+            }
+            return false;
+        }
         let (b_c0, b_c1, b_r0, b_r1) = (c0 / BLOCK, c1 / BLOCK, r0 / BLOCK, r1 / BLOCK);
         if (b_c1 - b_c0 + 1) * (b_r1 - b_r0 + 1) > MAX_TEST_BLOCKS {
             return true;
@@ -547,7 +576,7 @@ impl Bvh {
         for b_r in b_r0..=b_r1 {
             for b_c in b_c0..=b_c1 {
                 let far = block_far(strip, state, first_slot, b_c, b_r);
-                if far * (1.0 + REL) >= lo.z {
+                if far * (1.0 + REL) >= z_near {
                     return true;
                 }
             }

@@ -20,6 +20,12 @@ const _: () = assert!(TILE * TILE == PACKET_SIZE);
 /// 32×32 1.17 / 1.53, 64×64 4.63 / 4.16, 128×128 16.8 / 11.6, 256×256 63 / 35.
 const PACKET_MIN_WIDTH: usize = 48;
 
+/// Smallest frame (in pixels) that [`CpuRenderer`] renders by rasterised primary visibility
+/// (`Bvh::primary_hits`); smaller ones cast packets. CPU ms per frame on one thread, trachea poses,
+/// `RENDER_AB=<side>` in `sim/benches/render.rs`, packets against rasterised: 64×64 3.13 / 3.29,
+/// 96×96 5.21 / 4.53, 128×128 8.25 / 5.81.
+const PRIMARY_MIN_PIXELS: usize = 80 * 80;
+
 /// The frame-wide part of a ray cast: where the camera is and its clip range.
 #[derive(Clone, Copy)]
 struct View {
@@ -243,16 +249,24 @@ impl CpuRenderer {
         frame.height = self.camera.height;
         let dirs = &self.rays.dirs_camera;
 
-        // Every pixel's closest hit, from one rasterising walk of the tree (the same hits as a
-        // ray cast per pixel, bit for bit).
+        // Every pixel's closest hit: from one rasterising walk of the tree for a large frame, by
+        // packets of rays for a small one (the same hits either way, bit for bit).
         let mut hits: Vec<Option<Hit>> = vec![None; n];
-        let eye = PrimaryView {
-            origin_mm: view.origin_mm,
-            world_from_camera: view.world_from_camera,
-            near_mm: view.near_mm,
-            far_mm: view.far_mm,
-        };
-        scene.bvh.primary_hits(&self.grid, &eye, &mut hits);
+        if n >= PRIMARY_MIN_PIXELS {
+            let eye = PrimaryView {
+                origin_mm: view.origin_mm,
+                world_from_camera: view.world_from_camera,
+                near_mm: view.near_mm,
+                far_mm: view.far_mm,
+            };
+            scene.bvh.primary_hits(&self.grid, &eye, &mut hits);
+        } else {
+            hits.par_chunks_mut(w * TILE)
+                .zip(dirs.par_chunks(w * TILE))
+                .for_each(|(hit_block, dir_block)| {
+                    view.cast_block(scene, dir_block, w, |i, r| hit_block[i] = r.map(|(h, _)| h));
+                });
+        }
         frame.depth_mm.resize(n, 0.0);
         frame
             .depth_mm

@@ -233,6 +233,11 @@ fn golden_frame_hash() {
 }
 
 fn golden_frame() -> Frame {
+    cylinder_frame(64)
+}
+
+/// The golden scene and pose at `side`×`side`.
+fn cylinder_frame(side: u32) -> Frame {
     let params = TextureParams {
         along_texels: 128,
         around_texels: 64,
@@ -241,7 +246,7 @@ fn golden_frame() -> Frame {
     let mut scene = cylinder_scene(MucosaTexture::bake(11, &params).expect("bakes"));
     scene.cartilage_by_branch = vec![1.0];
     let camera = Camera::default_bronchoscope()
-        .scaled(64, 64)
+        .scaled(side, side)
         .expect("valid");
     let renderer = CpuRenderer::new(&camera).expect("valid");
     renderer.render(&scene, &inside_pose(), Channels::ALL)
@@ -255,10 +260,13 @@ fn identical_at_one_and_two_threads() {
             .build()
             .expect("pool")
     };
-    let one = pool(1).install(golden_frame);
-    let two = pool(2).install(golden_frame);
-    assert_eq!(one, two);
-    assert_eq!(one.fnv1a(), two.fnv1a());
+    // 64×64 casts packets, 160×160 rasterises its primary visibility.
+    for side in [64, 160] {
+        let one = pool(1).install(|| cylinder_frame(side));
+        let two = pool(2).install(|| cylinder_frame(side));
+        assert_eq!(one, two);
+        assert_eq!(one.fnv1a(), two.fnv1a());
+    }
 }
 
 #[test]
