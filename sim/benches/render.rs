@@ -18,6 +18,10 @@
 //! `/proc/self/stat`, summed over the rayon threads) for the 256×256 frames, and the calling
 //! thread's on-CPU time (from `/proc/thread-self/schedstat`) for the one-thread fast path.
 //!
+//! `RENDER_AB=<side>` (or `1` for 16, 32 and 256) instead compares the traversals on one
+//! thread, interleaved: packets, single rays on either tree, and the whole frame's rasterised
+//! primary visibility (`RENDER_AB_MODE=<k>` runs only mode `k`).
+//!
 //! Run: `cargo bench -p bronchosim --bench render`.
 
 use std::hint::black_box;
