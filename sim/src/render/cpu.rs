@@ -211,7 +211,8 @@ fn shade(scene: &Scene, hit: &Hit, dir_camera: Vec3, dir_world: Vec3) -> [u8; 3]
 pub struct CpuRenderer {
     camera: Camera,
     rays: RayTable,
-    grid: PrimaryGrid,
+    /// Boxed: a dozen buffers, which would make every renderer enum around it large.
+    grid: Box<PrimaryGrid>,
 }
 
 impl CpuRenderer {
@@ -219,7 +220,7 @@ impl CpuRenderer {
     pub fn new(camera: &Camera) -> Result<CpuRenderer, RenderError> {
         camera.validate()?;
         let rays = RayTable::new(camera);
-        let grid = PrimaryGrid::new(&rays.dirs_camera, camera.width as usize);
+        let grid = Box::new(PrimaryGrid::new(&rays.dirs_camera, camera.width as usize));
         Ok(CpuRenderer {
             camera: camera.clone(),
             rays,
