@@ -3,11 +3,12 @@
 //!
 //! The pixels are binned by their pinhole coordinates `(x/z, y/z)` in the camera frame. A
 //! straight line in space stays straight there whatever the lens's distortion, so a triangle's
-//! projected box picks every pixel whose ray can reach it. The tree is walked once per frame,
-//! nearer child first, and a node is skipped when its projected box misses the grid or lies
-//! behind every pixel's current hit (a z test over blocks of cells, as in Greene, Kass and
-//! Miller's hierarchical z-buffer, 1993). Each candidate pixel then runs exactly the ray
-//! caster's watertight test, with the same range and the same tie rule. The candidates are a
+//! projected box and edge lines pick every pixel whose ray can reach it. The tree is walked once
+//! per frame, nearer child first, and a node is skipped when its projected box misses the grid
+//! or lies behind every pixel's current hit there (an occlusion test over the pixels themselves
+//! for a small box, over blocks of cells for a larger one, after Greene, Kass and Miller's
+//! hierarchical z-buffer, 1993). Each candidate pixel then runs exactly the ray caster's
+//! watertight test, with the same range and the same tie rule. The candidates are a
 //! superset of the triangles its ray can hit (every bound is widened past the f32 rounding), so
 //! each pixel's result equals [`Bvh::intersect_range`] bit for bit, and the traversal order
 //! cannot show through.
@@ -102,8 +103,8 @@ impl Strip {
     }
 }
 
-/// The camera-frame rays a pixel's ray test uses: `None` where the pixel sees nothing (the ray
-/// caster's rule: a NaN or non-positive z).
+/// Whether a pixel's unit camera ray can see anything: the ray caster's rule (a NaN or
+/// non-positive z sees nothing).
 fn usable(d: Vec3) -> bool {
     !(d.z.is_nan() || d.z <= 0.0)
 }
