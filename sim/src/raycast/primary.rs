@@ -60,6 +60,25 @@ pub struct PrimaryView {
     pub far_mm: f32,
 }
 
+impl PrimaryView {
+    /// The closest hit of one pixel's unit camera ray `d` between the clip planes, by a single
+    /// ray: what [`Bvh::primary_hits`] must equal. `None` where the pixel sees nothing (a NaN or
+    /// non-positive z).
+    #[inline]
+    pub fn cast(&self, bvh: &Bvh, d: Vec3) -> Option<Hit> {
+        if !usable(d) {
+            return None;
+        }
+        let inv_z = 1.0 / d.z;
+        bvh.intersect_range(
+            self.origin_mm,
+            self.world_from_camera * d,
+            self.near_mm * inv_z,
+            self.far_mm * inv_z,
+        )
+    }
+}
+
 /// A camera's pixel rays binned for [`Bvh::primary_hits`]: built once per camera (resolution and
 /// lens), reused for every pose.
 #[derive(Clone, Debug)]
@@ -123,24 +142,22 @@ impl PrimaryGrid {
     /// ray means the pixel sees nothing).
     pub fn new(dirs_camera: &[Vec3], width: usize) -> PrimaryGrid {
         let width = width.max(1);
-        let in_grid = |d: Vec3| d.z >= MIN_GRID_Z && d.is_finite();
-        let mut loose = Vec::new();
+        let pinholes: Vec<Option<(f32, f32)>> = dirs_camera
+            .iter()
+            .map(|&d| (d.z >= MIN_GRID_Z && d.is_finite()).then(|| (d.x / d.z, d.y / d.z)))
+            .collect();
+        let loose: Vec<u32> = (0..dirs_camera.len() as u32)
+            .filter(|&i| pinholes[i as usize].is_none() && usable(dirs_camera[i as usize]))
+            .collect();
         let (mut x_min, mut x_max, mut y_min, mut y_max) = (f32::MAX, f32::MIN, f32::MAX, f32::MIN);
-        for (i, &d) in dirs_camera.iter().enumerate() {
-            if in_grid(d) {
-                let (x, y) = (d.x / d.z, d.y / d.z);
-                x_min = x_min.min(x);
-                x_max = x_max.max(x);
-                y_min = y_min.min(y);
-                y_max = y_max.max(y);
-            } else if usable(d) {
-                loose.push(i as u32);
-            }
+        for &(x, y) in pinholes.iter().flatten() {
+            x_min = x_min.min(x);
+            x_max = x_max.max(x);
+            y_min = y_min.min(y);
+            y_max = y_max.max(y);
         }
         // Cell side: the median spacing of neighbouring pixels, so that a cell holds about one
         // pixel where they are densest.
-        let pinhole = |d: Vec3| in_grid(d).then(|| (d.x / d.z, d.y / d.z));
-        let pinholes: Vec<Option<(f32, f32)>> = dirs_camera.iter().map(|&d| pinhole(d)).collect();
         let mut dx = Vec::new();
         let mut dy = Vec::new();
         for (i, &p) in pinholes.iter().enumerate() {
@@ -318,13 +335,10 @@ impl PrimaryGrid {
 
 /// What the frame's rays share, with the bounds the culling tests use.
 struct Frustum {
-    origin: Vec3,
-    world_from_camera: Mat3,
+    eye: PrimaryView,
     camera_from_world: Mat3,
     /// `|camera_from_world|`, element-wise: maps a box's half extents.
     abs_camera_from_world: Mat3,
-    near_mm: f32,
-    far_mm: f32,
     /// Points nearer than this (camera z) cannot be hit; a little inside the near plane.
     z_clip: f32,
     /// Points farther than this cannot be hit.
@@ -349,7 +363,7 @@ impl Frustum {
         let lo = Vec3::from_array(node.min);
         let hi = Vec3::from_array(node.max);
         CamBox {
-            centre: self.camera_from_world * ((lo + hi) * 0.5 - self.origin),
+            centre: self.camera_from_world * ((lo + hi) * 0.5 - self.eye.origin_mm),
             half: self.abs_camera_from_world * ((hi - lo) * 0.5),
         }
     }
@@ -369,8 +383,6 @@ impl Frustum {
 /// One strip's per-frame state, in its slots' order.
 struct StripState {
     rays: Vec<WatertightRay>,
-    /// Camera z of each slot's unit ray.
-    dz: Vec<f32>,
     t_min: Vec<f32>,
     best_t: Vec<f32>,
     /// Hit triangle (`u32::MAX`: none yet) and its barycentrics.
@@ -390,67 +402,47 @@ impl Bvh {
     /// extra entries are left alone. Parallel over the grid's strips; the result does not depend
     /// on the thread count.
     pub fn primary_hits(&self, grid: &PrimaryGrid, view: &PrimaryView, hits: &mut [Option<Hit>]) {
-        let &PrimaryView {
-            origin_mm: origin,
-            world_from_camera,
-            near_mm,
-            far_mm,
-        } = view;
         let dirs_camera = &grid.dirs_camera;
         let n = dirs_camera.len().min(hits.len());
-        let cast = |d: Vec3| {
-            if !usable(d) {
-                return None;
-            }
-            let inv_z = 1.0 / d.z;
-            self.intersect_range(
-                origin,
-                world_from_camera * d,
-                near_mm * inv_z,
-                far_mm * inv_z,
-            )
-        };
-        let finite = origin.is_finite()
-            && world_from_camera.is_finite()
-            && near_mm.is_finite()
-            && far_mm.is_finite()
-            && near_mm > 0.0;
+        let finite = view.origin_mm.is_finite()
+            && view.world_from_camera.is_finite()
+            && view.near_mm.is_finite()
+            && view.far_mm.is_finite()
+            && view.near_mm > 0.0;
         if !finite || n < dirs_camera.len() || self.nodes.is_empty() {
             // Nothing the grid's bounds can be trusted with: ray by ray is the definition.
             for (hit, &d) in hits[..n].iter_mut().zip(dirs_camera) {
-                *hit = cast(d);
+                *hit = view.cast(self, d);
             }
             return;
         }
-        let camera_from_world = world_from_camera.transpose();
+        let eye = *view;
+        let camera_from_world = eye.world_from_camera.transpose();
         let abs = Mat3::from_cols(
             camera_from_world.x_axis.abs(),
             camera_from_world.y_axis.abs(),
             camera_from_world.z_axis.abs(),
         );
         let root = &self.nodes[0];
-        let reach = (Vec3::from_array(root.min) - origin)
+        let reach = (Vec3::from_array(root.min) - eye.origin_mm)
             .abs()
-            .max((Vec3::from_array(root.max) - origin).abs())
+            .max((Vec3::from_array(root.max) - eye.origin_mm).abs())
             .max_element();
         // Each camera-frame coordinate is a few f32 operations on values up to `reach`.
         let eps_mm = 1e-4 + 8.0 * f32::EPSILON * reach;
-        let view = Frustum {
-            origin,
-            world_from_camera,
+        let frustum = Frustum {
+            eye,
             camera_from_world,
             abs_camera_from_world: abs,
-            near_mm,
-            far_mm,
-            z_clip: near_mm * (1.0 - 1e-4) - eps_mm,
-            z_far: far_mm * (1.0 + 1e-4) + eps_mm,
+            z_clip: eye.near_mm * (1.0 - 1e-4) - eps_mm,
+            z_far: eye.far_mm * (1.0 + 1e-4) + eps_mm,
             eps_mm,
         };
         hits[..n].fill(None);
         let results: Vec<StripState> = grid
             .strips
             .par_iter()
-            .map(|strip| self.rasterise_strip(grid, strip, &view))
+            .map(|strip| self.rasterise_strip(grid, strip, &frustum))
             .collect();
         for (strip, state) in grid.strips.iter().zip(&results) {
             for (k, slot) in strip.slot_range().enumerate() {
@@ -466,7 +458,7 @@ impl Bvh {
             }
         }
         for &i in &grid.loose {
-            hits[i as usize] = cast(dirs_camera[i as usize]);
+            hits[i as usize] = eye.cast(self, dirs_camera[i as usize]);
         }
     }
 
@@ -477,11 +469,13 @@ impl Bvh {
         let mut state = StripState {
             rays: dirs
                 .iter()
-                .map(|&d| WatertightRay::new(view.origin, view.world_from_camera * d))
+                .map(|&d| WatertightRay::new(view.eye.origin_mm, view.eye.world_from_camera * d))
                 .collect(),
-            dz: dirs.iter().map(|d| d.z).collect(),
-            t_min: dirs.iter().map(|d| view.near_mm * (1.0 / d.z)).collect(),
-            best_t: dirs.iter().map(|d| view.far_mm * (1.0 / d.z)).collect(),
+            t_min: dirs
+                .iter()
+                .map(|d| view.eye.near_mm * (1.0 / d.z))
+                .collect(),
+            best_t: dirs.iter().map(|d| view.eye.far_mm * (1.0 / d.z)).collect(),
             best: vec![(u32::MAX, 0.0, 0.0); dirs.len()],
             z: vec![f32::INFINITY; dirs.len()],
             block_far: vec![f32::INFINITY; strip.block_cols * strip.block_rows],
@@ -506,8 +500,8 @@ impl Bvh {
             let l = node.left_or_first as usize;
             let (left, right) = (view.cam_box(&nodes[l]), view.cam_box(&nodes[l + 1]));
             // Nearer child on top of the stack, so that it fills the z test first.
-            let left_first = super::box_distance_squared(&nodes[l], view.origin)
-                <= super::box_distance_squared(&nodes[l + 1], view.origin);
+            let left_first = super::box_distance_squared(&nodes[l], view.eye.origin_mm)
+                <= super::box_distance_squared(&nodes[l + 1], view.eye.origin_mm);
             let (near, far) = if left_first {
                 ((l, left), (l + 1, right))
             } else {
@@ -671,9 +665,9 @@ fn rasterise_triangle(
     let (a, b, c) = super::corners(tri);
     let m = view.camera_from_world;
     let p = [
-        m * (a - view.origin),
-        m * (b - view.origin),
-        m * (c - view.origin),
+        m * (a - view.eye.origin_mm),
+        m * (b - view.eye.origin_mm),
+        m * (c - view.eye.origin_mm),
     ];
     let e = view.eps_mm;
     let z_lo = p[0].z.min(p[1].z).min(p[2].z) - e;
@@ -741,6 +735,7 @@ fn rasterise_triangle(
     // The strip's slots, indexed from its first.
     let slots = strip.slot_range();
     let (slot_xn, slot_yn) = (&grid.slot_xn[slots.clone()], &grid.slot_yn[slots.clone()]);
+    let slot_dir = &grid.slot_dir[slots];
 
     for r in r0..=r1 {
         let row = r * strip.cols;
@@ -784,7 +779,7 @@ fn rasterise_triangle(
                     if h.t < best_t || best == u32::MAX || tri.triangle < best {
                         state.best_t[k] = h.t;
                         state.best[k] = (tri.triangle, h.u, h.v);
-                        state.z[k] = h.t * state.dz[k];
+                        state.z[k] = h.t * slot_dir[k].z;
                         touched = true;
                     }
                 }

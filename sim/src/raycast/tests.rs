@@ -596,14 +596,18 @@ fn primary_hits_of_degenerate_input_are_the_single_rays() {
     let grid = PrimaryGrid::new(&rays.dirs_camera, 16);
     let (lo, hi) = bvh.bounds_mm();
     let centre = (lo + hi) * 0.5;
-    for (origin, rotation) in [
-        (Vec3::new(f32::NAN, 0.0, 0.0), glam::Mat3::IDENTITY),
+    let n = grid.pixel_count();
+    // A NaN eye, an infinite rotation, and a buffer too short (filled as far as it goes).
+    for (origin, rotation, len) in [
+        (Vec3::new(f32::NAN, 0.0, 0.0), glam::Mat3::IDENTITY, n),
         (
             centre,
             glam::Mat3::from_diagonal(Vec3::new(f32::INFINITY, 1.0, 1.0)),
+            n,
         ),
+        (centre, glam::Mat3::IDENTITY, 10),
     ] {
-        let mut hits = vec![None; grid.pixel_count()];
+        let mut hits = vec![None; len];
         let view = PrimaryView {
             origin_mm: origin,
             world_from_camera: rotation,
@@ -618,21 +622,5 @@ fn primary_hits_of_degenerate_input_are_the_single_rays() {
                 bvh.intersect_range(origin, rotation * d, 0.1 * inv_z, 250.0 * inv_z)
             );
         }
-    }
-    // A short buffer is filled as far as it goes, ray by ray.
-    let mut short = vec![None; 10];
-    let view = PrimaryView {
-        origin_mm: centre,
-        world_from_camera: glam::Mat3::IDENTITY,
-        near_mm: 0.1,
-        far_mm: 250.0,
-    };
-    bvh.primary_hits(&grid, &view, &mut short);
-    for (&d, got) in rays.dirs_camera.iter().zip(&short) {
-        let inv_z = 1.0 / d.z;
-        assert_eq!(
-            *got,
-            bvh.intersect_range(centre, d, 0.1 * inv_z, 250.0 * inv_z)
-        );
     }
 }

@@ -34,35 +34,25 @@ const PRIMARY_MIN_PIXELS: usize = 80 * 80;
 /// The frame-wide part of a ray cast: where the camera is and its clip range.
 #[derive(Clone, Copy)]
 struct View {
-    origin_mm: Vec3,
-    world_from_camera: Mat3,
-    near_mm: f32,
-    far_mm: f32,
+    eye: PrimaryView,
 }
 
 impl View {
     fn new(camera: &Camera, pose: &Pose) -> View {
         View {
-            origin_mm: pose.translation_mm,
-            world_from_camera: Mat3::from_quat(pose.rotation),
-            near_mm: camera.near_mm as f32,
-            far_mm: camera.far_mm as f32,
+            eye: PrimaryView {
+                origin_mm: pose.translation_mm,
+                world_from_camera: Mat3::from_quat(pose.rotation),
+                near_mm: camera.near_mm as f32,
+                far_mm: camera.far_mm as f32,
+            },
         }
     }
 
     /// Casts one pixel's ray between the z clip planes: exactly one ray of [`Self::cast_block`].
     #[inline]
     fn cast_one(&self, scene: &Scene, d: Vec3) -> Option<Hit> {
-        if d.z.is_nan() || d.z <= 0.0 {
-            return None;
-        }
-        let inv_z = 1.0 / d.z;
-        scene.bvh.intersect_range(
-            self.origin_mm,
-            self.world_from_camera * d,
-            self.near_mm * inv_z,
-            self.far_mm * inv_z,
-        )
+        self.eye.cast(&scene.bvh, d)
     }
 
     /// Casts a block of whole image rows (at most [`TILE`] of them, `width` pixels each) in
@@ -93,15 +83,15 @@ impl View {
                     }
                     let inv_z = 1.0 / d.z;
                     index[count] = i;
-                    dir_world[count] = self.world_from_camera * d;
-                    t_min[count] = self.near_mm * inv_z;
-                    t_max[count] = self.far_mm * inv_z;
+                    dir_world[count] = self.eye.world_from_camera * d;
+                    t_min[count] = self.eye.near_mm * inv_z;
+                    t_max[count] = self.eye.far_mm * inv_z;
                     count += 1;
                 }
             }
             let mut hits = [None; PACKET_SIZE];
             scene.bvh.intersect_packet(
-                self.origin_mm,
+                self.eye.origin_mm,
                 &dir_world[..count],
                 &t_min[..count],
                 &t_max[..count],
@@ -259,13 +249,7 @@ impl CpuRenderer {
         // packets of rays for a small one (the same hits either way, bit for bit).
         let mut hits: Vec<Option<Hit>> = vec![None; n];
         if n >= PRIMARY_MIN_PIXELS {
-            let eye = PrimaryView {
-                origin_mm: view.origin_mm,
-                world_from_camera: view.world_from_camera,
-                near_mm: view.near_mm,
-                far_mm: view.far_mm,
-            };
-            scene.bvh.primary_hits(&self.grid, &eye, &mut hits);
+            scene.bvh.primary_hits(&self.grid, &view.eye, &mut hits);
         } else {
             hits.par_chunks_mut(w * TILE)
                 .zip(dirs.par_chunks(w * TILE))
@@ -295,7 +279,7 @@ impl CpuRenderer {
                 .for_each(|((rgb_row, hit_row), dir_row)| {
                     for ((px, slot), &dir) in rgb_row.iter_mut().zip(hit_row).zip(dir_row) {
                         *px = slot.map_or([0; 3], |hit| {
-                            shade(scene, &hit, dir, view.world_from_camera * dir)
+                            shade(scene, &hit, dir, view.eye.world_from_camera * dir)
                         });
                     }
                 });
@@ -304,7 +288,7 @@ impl CpuRenderer {
         }
 
         if channels.normals {
-            let camera_from_world = view.world_from_camera.transpose();
+            let camera_from_world = view.eye.world_from_camera.transpose();
             frame.normals_camera.resize(n, [0.0; 3]);
             frame
                 .normals_camera
