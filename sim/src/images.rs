@@ -2,8 +2,10 @@
 //! and OpenEXR float images (depth as one `Z` channel in millimetres; camera-frame normals as
 //! `R`, `G`, `B` = x, y, z so that any EXR viewer shows them).
 //!
-//! EXR files use ZIP compression, which is lossless and gives the same bytes for the same
-//! pixels on every run.
+//! EXR files are written uncompressed. Depth and normals are f32 samples with a full mantissa,
+//! which deflate does not shrink: ZIP saved 3.6 % of the bytes on the quickstart dataset's
+//! frames and took ≈ 28 ms of CPU a frame, a sixth of the generator's time (measured in
+//! `docs/benchmarks.md`, session 16). Either way the same pixels give the same bytes.
 
 use std::path::Path;
 
@@ -164,12 +166,15 @@ fn encode_exr(
     let layer = Layer::new(
         (width as usize, height as usize),
         LayerAttributes::named(layer_name),
-        Encoding::SMALL_LOSSLESS,
+        Encoding::UNCOMPRESSED,
         AnyChannels::sort(list),
     );
     let mut out = std::io::Cursor::new(Vec::new());
+    // `non_parallel`: otherwise every file spawns its own thread pool, and the callers already
+    // encode frames in parallel.
     Image::from_layer(layer)
         .write()
+        .non_parallel()
         .to_buffered(&mut out)
         .map_err(|source| ImageError::ExrEncode { source })?;
     Ok(out.into_inner())
