@@ -6,7 +6,6 @@ use glam::Vec2;
 
 use crate::camera::Camera;
 use crate::pose::Pose;
-use crate::render::shading::linear_to_srgb;
 
 /// sRGB byte → linear light, the IEC 61966-2-1 decoding, tabulated once.
 pub(crate) fn srgb_to_linear_lut() -> &'static [f32; 256] {
@@ -27,7 +26,7 @@ pub(crate) fn srgb_to_linear_lut() -> &'static [f32; 256] {
 
 /// Linear light → sRGB byte (clamped, round to nearest), the renderer's encoding.
 pub(crate) fn encode(x: f32) -> u8 {
-    (linear_to_srgb(x) * 255.0 + 0.5) as u8
+    crate::render::linear_to_srgb8(x)
 }
 
 /// Averages sub-frame RGB renders (in linear light) into the blurred frame; all same size.

@@ -29,10 +29,12 @@
 
 mod cpu;
 pub mod shading;
+mod srgb8;
 pub mod texture;
 
 pub use cpu::{CpuRenderer, DepthRenderer};
 pub use shading::Appearance;
+pub(crate) use srgb8::linear_to_srgb8;
 pub use texture::{MucosaTexture, TextureParams};
 
 use crate::airway::Airway;

@@ -1,5 +1,8 @@
 //! Bronchoscope shading: one plain parameter struct and small pure functions, written so that a
-//! WGSL shader can mirror them line by line (f32 only, no lookup tables beyond the texture).
+//! WGSL shader can mirror them line by line (f32 only, no lookup tables beyond the texture). The
+//! one exception is the last step on the CPU: [`encode_srgb8`] finds the nearest 8-bit code of
+//! the tone and sRGB curves by table instead of evaluating them in f32 (a `powf` and an `expf`
+//! per channel were a fifth of a frame's shading).
 //!
 //! Per pixel, for a hit at distance `d` (mm) along the unit ray `dir_camera`:
 //! 1. `albedo = mucosa_albedo(texture sample, cartilage_ring(..), appearance)`;
@@ -7,7 +10,7 @@
 //!    point at the lens (co-located), so the incidence and view angles coincide and fall off as
 //!    `1/d²`;
 //! 3. `radiance *= vignetting(dir_camera.z, appearance)`;
-//! 4. `rgb8 = encode_srgb8(tone_map(radiance, appearance.exposure))`.
+//! 4. `rgb8 = round(255 · linear_to_srgb(tone_map(radiance, appearance.exposure)))`.
 
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
@@ -225,9 +228,12 @@ pub fn linear_to_srgb(x: f32) -> f32 {
     }
 }
 
-/// Tone-maps and encodes linear radiance to 8-bit sRGB (round to nearest).
+/// Tone-maps and encodes linear radiance to 8-bit sRGB: the nearest code of
+/// `linear_to_srgb(tone_map(radiance, exposure))` computed exactly, by table (see
+/// `render::srgb8`). The shader evaluates that f32 chain itself and lands one code off on about
+/// one channel in ten thousand.
 pub fn encode_srgb8(radiance: [f32; 3], exposure: f32) -> [u8; 3] {
-    radiance.map(|r| (linear_to_srgb(tone_map(r, exposure)) * 255.0 + 0.5) as u8)
+    super::srgb8::encode_srgb8(radiance, exposure)
 }
 
 #[cfg(test)]
