@@ -161,6 +161,45 @@ fn frames_follow_the_route_and_artifacts_mark_their_frames() {
     assert_eq!(sheet.height(), 4 * 64 + 3 * 2);
 }
 
+#[test]
+fn an_odd_exposure_takes_the_clean_frame_as_its_middle_sub_frame() {
+    use bronchosim::render::Channels;
+    use bronchosim_scenarios::render::Backend;
+    use bronchosim_scenarios::simulate::{PatientWorld, Renderer, accumulate_exposure};
+
+    let s = scenario(12);
+    let world = PatientWorld::build(&s, 0, Path::new(".")).expect("world");
+    let (renderer, _, _) = Renderer::new(Backend::Cpu, &world).expect("renderer");
+    let index = 5;
+    let pose = world
+        .flight
+        .sample(world.flight.frame_time_s(index))
+        .world_from_camera;
+    for (subframes, middle) in [(3, Some(1)), (5, Some(2)), (4, None)] {
+        let subposes = world.subframe_poses(index, s.render.shutter_s, subframes);
+        assert_eq!(subposes.len(), subframes as usize);
+        assert_eq!(subposes.iter().position(|p| *p == pose), middle);
+        let clean = renderer
+            .render(&world, &[pose], Channels::ALL)
+            .expect("clean")
+            .remove(0);
+        let got = accumulate_exposure(&world, &renderer, &clean, &pose, &subposes).expect("blur");
+        // Every sub-frame rendered, the middle one too.
+        let all: Vec<Vec<u8>> = renderer
+            .render(&world, &subposes, Channels::ALL)
+            .expect("sub-frames")
+            .iter()
+            .map(|f| f.rgb.iter().flatten().copied().collect())
+            .collect();
+        let views: Vec<&[u8]> = all.iter().map(Vec::as_slice).collect();
+        let want = bronchosim::artifacts::accumulate_subframes(&views, clean.width, clean.height);
+        assert_eq!(got, want, "{subframes} sub-frames");
+        // The camera moves during the exposure: the blur is not the sharp frame.
+        let sharp: Vec<u8> = clean.rgb.iter().flatten().copied().collect();
+        assert_ne!(got, sharp, "{subframes} sub-frames");
+    }
+}
+
 /// Set by the parent test to make this test binary's child run the job it will kill.
 const CHILD_ENV: &str = "BRONCHOSIM_TEST_GENERATE_CHILD";
 

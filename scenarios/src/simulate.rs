@@ -157,8 +157,9 @@ impl PatientWorld {
     }
 
     /// The exposure's sub-frame poses for frame `index` (empty for a sharp frame): `subframes`
-    /// poses evenly spread over the shutter time, centred on the frame time.
-    fn subframe_poses(&self, index: usize, base_shutter_s: f64, subframes: u32) -> Vec<Pose> {
+    /// poses evenly spread over the shutter time, centred on the frame time (an odd count puts
+    /// the middle one at the frame time itself).
+    pub fn subframe_poses(&self, index: usize, base_shutter_s: f64, subframes: u32) -> Vec<Pose> {
         let t = self.flight.frame_time_s(index);
         let shutter = self
             .schedule
@@ -316,6 +317,40 @@ fn ms_since(t: std::time::Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
+/// The blurred exposure: the sub-frames at `subposes` rendered (colour only) and averaged in
+/// linear light, in order. A sub-frame at `pose`, the frame's own (the middle one of an odd
+/// count), is `clean`'s colour instead of a second render of the same pixels.
+pub fn accumulate_exposure(
+    world: &PatientWorld,
+    renderer: &Renderer,
+    clean: &Frame,
+    pose: &Pose,
+    subposes: &[Pose],
+) -> Result<Vec<u8>, SimulateError> {
+    let centre = subposes.iter().position(|p| p == pose);
+    let others: Vec<Pose> = subposes
+        .iter()
+        .enumerate()
+        .filter(|&(k, _)| Some(k) != centre)
+        .map(|(_, p)| *p)
+        .collect();
+    let flatten = |f: &Frame| -> Vec<u8> { f.rgb.iter().flatten().copied().collect() };
+    let mut flat: Vec<Vec<u8>> = renderer
+        .render(world, &others, RGB_ONLY)?
+        .iter()
+        .map(flatten)
+        .collect();
+    if let Some(k) = centre {
+        flat.insert(k, flatten(clean));
+    }
+    let views: Vec<&[u8]> = flat.iter().map(Vec::as_slice).collect();
+    Ok(artifacts::accumulate_subframes(
+        &views,
+        clean.width,
+        clean.height,
+    ))
+}
+
 /// Simulates frame `index` of the world's flight with the given exposure settings.
 pub fn simulate_frame(
     world: &PatientWorld,
@@ -366,13 +401,7 @@ pub fn simulate_frame_with(
         );
         (None, blur)
     } else {
-        let subs = renderer.render(world, &subposes, RGB_ONLY)?;
-        let flat: Vec<Vec<u8>> = subs
-            .iter()
-            .map(|f| f.rgb.iter().flatten().copied().collect())
-            .collect();
-        let views: Vec<&[u8]> = flat.iter().map(Vec::as_slice).collect();
-        let acc = artifacts::accumulate_subframes(&views, clean.width, clean.height);
+        let acc = accumulate_exposure(world, renderer, &clean, &pose, &subposes)?;
         let blur = artifacts::blur_length_px(
             &world.camera,
             &clean.depth_mm,
