@@ -2,7 +2,7 @@
 //! WGSL shader can mirror them line by line (f32 only, no lookup tables beyond the texture). The
 //! one exception is the last step on the CPU: [`encode_srgb8`] finds the nearest 8-bit code of
 //! the tone and sRGB curves by table instead of evaluating them in f32 (a `powf` and an `expf`
-//! per channel were a fifth of a frame's shading).
+//! per channel held 13 % of the generator's CPU time).
 //!
 //! Per pixel, for a hit at distance `d` (mm) along the unit ray `dir_camera`:
 //! 1. `albedo = mucosa_albedo(texture sample, cartilage_ring(..), appearance)`;
