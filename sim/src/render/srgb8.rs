@@ -54,7 +54,7 @@ impl CodeTable {
     /// last.
     #[inline]
     pub(crate) fn code(&self, x: f32) -> u8 {
-        if !(x >= self.boundary[1]) {
+        if x.is_nan() || x < self.boundary[1] {
             return 0;
         }
         if x >= self.boundary[255] {
@@ -115,7 +115,7 @@ mod tests {
     use super::*;
     use crate::render::shading::{linear_to_srgb, tone_map};
 
-    /// The real-number code of linear light, in f64, and how far it lies from a rounding
+    /// The real-number code of linear light, in f64, and how far it lies from the nearest code
     /// boundary (in codes).
     fn exact_linear(l: f64) -> (u8, f64) {
         let l = l.clamp(0.0, 1.0);
@@ -161,8 +161,8 @@ mod tests {
             } else {
                 exact_linear(f64::from(x))
             };
-            // Within 1e-9 codes of a boundary the seam of the piecewise curve (1e-8) decides.
-            if margin < 0.5 - 1e-9 || margin > 0.5 {
+            // Within 1e-9 codes of a rounding boundary the f64 evaluation itself may decide.
+            if margin > 1e-9 {
                 assert_eq!(got, want, "x = {x:e}");
             }
             // The f32 formula agrees within one code.
@@ -197,7 +197,7 @@ mod tests {
             if !x.is_nan() && x >= 0.0 {
                 let tone = -(-f64::from(x)).exp_m1();
                 let (want, margin) = exact_linear(tone);
-                if margin < 0.5 - 1e-9 || margin > 0.5 {
+                if margin > 1e-9 {
                     assert_eq!(got, want, "x = {x:e}");
                 }
             }
