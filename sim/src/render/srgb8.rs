@@ -7,7 +7,8 @@
 //! search, the code at the start of each 1/128-octave bin of `x`: one load, then one or two
 //! comparisons. Each result is the nearest code of the real-number curve (round half up); the
 //! f32 formulas of [`super::shading`], which the WGSL shader mirrors, round `powf`/`expf` on
-//! the way and so land one code off on about one channel in ten thousand.
+//! the way and so land one code off on a few values in a million (8 and 14 of 2,000,000 evenly
+//! spaced values of linear light and of exposed radiance).
 
 use std::sync::OnceLock;
 
