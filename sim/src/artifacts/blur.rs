@@ -25,9 +25,7 @@ pub(crate) fn srgb_to_linear_lut() -> &'static [f32; 256] {
 }
 
 /// Linear light → sRGB byte (clamped, round to nearest), the renderer's encoding.
-pub(crate) fn encode(x: f32) -> u8 {
-    crate::render::linear_to_srgb8(x)
-}
+pub(crate) use crate::render::linear_to_srgb8 as encode;
 
 /// Averages sub-frame RGB renders (in linear light) into the blurred frame; all same size.
 ///

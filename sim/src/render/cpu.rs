@@ -31,75 +31,61 @@ const PACKET_MIN_WIDTH: usize = 48;
 /// 96×96 5.21 / 4.53, 128×128 8.25 / 5.81.
 const PRIMARY_MIN_PIXELS: usize = 80 * 80;
 
-/// The frame-wide part of a ray cast: where the camera is and its clip range.
-#[derive(Clone, Copy)]
-struct View {
-    eye: PrimaryView,
+/// The frame-wide part of a ray cast for `camera` at `pose`: where the eye is and its clip
+/// range.
+fn eye_at(camera: &Camera, pose: &Pose) -> PrimaryView {
+    PrimaryView {
+        origin_mm: pose.translation_mm,
+        world_from_camera: Mat3::from_quat(pose.rotation),
+        near_mm: camera.near_mm as f32,
+        far_mm: camera.far_mm as f32,
+    }
 }
 
-impl View {
-    fn new(camera: &Camera, pose: &Pose) -> View {
-        View {
-            eye: PrimaryView {
-                origin_mm: pose.translation_mm,
-                world_from_camera: Mat3::from_quat(pose.rotation),
-                near_mm: camera.near_mm as f32,
-                far_mm: camera.far_mm as f32,
-            },
-        }
-    }
-
-    /// Casts one pixel's ray between the z clip planes: exactly one ray of [`Self::cast_block`].
-    #[inline]
-    fn cast_one(&self, scene: &Scene, d: Vec3) -> Option<Hit> {
-        self.eye.cast(&scene.bvh, d)
-    }
-
-    /// Casts a block of whole image rows (at most [`TILE`] of them, `width` pixels each) in
-    /// `TILE`×`TILE` packets and hands every pixel's result to `emit(index in block, result)`.
-    /// Each pixel's result equals a single-ray `Bvh::intersect_range` between the z clip planes
-    /// (the packet traversal finds the same hits, ties included).
-    fn cast_block(
-        &self,
-        scene: &Scene,
-        dirs_camera: &[Vec3],
-        width: usize,
-        mut emit: impl FnMut(usize, Option<(Hit, Vec3)>),
-    ) {
-        let rows = dirs_camera.len() / width.max(1);
-        for tile_x in (0..width).step_by(TILE) {
-            let mut index = [0usize; PACKET_SIZE];
-            let mut dir_world = [Vec3::ZERO; PACKET_SIZE];
-            let mut t_min = [0f32; PACKET_SIZE];
-            let mut t_max = [0f32; PACKET_SIZE];
-            let mut count = 0;
-            for r in 0..rows {
-                for c in tile_x..(tile_x + TILE).min(width) {
-                    let i = r * width + c;
-                    let d = dirs_camera[i];
-                    if d.z.is_nan() || d.z <= 0.0 {
-                        emit(i, None);
-                        continue;
-                    }
-                    let inv_z = 1.0 / d.z;
-                    index[count] = i;
-                    dir_world[count] = self.eye.world_from_camera * d;
-                    t_min[count] = self.eye.near_mm * inv_z;
-                    t_max[count] = self.eye.far_mm * inv_z;
-                    count += 1;
+/// Casts a block of whole image rows (at most [`TILE`] of them, `width` pixels each) in
+/// `TILE`×`TILE` packets and hands every pixel's result to `emit(index in block, result)`.
+/// Each pixel's result equals a single-ray [`PrimaryView::cast`] (the packet traversal finds the
+/// same hits, ties included).
+fn cast_block(
+    eye: &PrimaryView,
+    scene: &Scene,
+    dirs_camera: &[Vec3],
+    width: usize,
+    mut emit: impl FnMut(usize, Option<Hit>),
+) {
+    let rows = dirs_camera.len() / width.max(1);
+    for tile_x in (0..width).step_by(TILE) {
+        let mut index = [0usize; PACKET_SIZE];
+        let mut dir_world = [Vec3::ZERO; PACKET_SIZE];
+        let mut t_min = [0f32; PACKET_SIZE];
+        let mut t_max = [0f32; PACKET_SIZE];
+        let mut count = 0;
+        for r in 0..rows {
+            for c in tile_x..(tile_x + TILE).min(width) {
+                let i = r * width + c;
+                let d = dirs_camera[i];
+                if d.z.is_nan() || d.z <= 0.0 {
+                    emit(i, None);
+                    continue;
                 }
+                let inv_z = 1.0 / d.z;
+                index[count] = i;
+                dir_world[count] = eye.world_from_camera * d;
+                t_min[count] = eye.near_mm * inv_z;
+                t_max[count] = eye.far_mm * inv_z;
+                count += 1;
             }
-            let mut hits = [None; PACKET_SIZE];
-            scene.bvh.intersect_packet(
-                self.eye.origin_mm,
-                &dir_world[..count],
-                &t_min[..count],
-                &t_max[..count],
-                &mut hits[..count],
-            );
-            for j in 0..count {
-                emit(index[j], hits[j].map(|h| (h, dir_world[j])));
-            }
+        }
+        let mut hits = [None; PACKET_SIZE];
+        scene.bvh.intersect_packet(
+            eye.origin_mm,
+            &dir_world[..count],
+            &t_min[..count],
+            &t_max[..count],
+            &mut hits[..count],
+        );
+        for j in 0..count {
+            emit(index[j], hits[j]);
         }
     }
 }
@@ -240,7 +226,7 @@ impl CpuRenderer {
     pub fn render_into(&self, scene: &Scene, pose: &Pose, channels: Channels, frame: &mut Frame) {
         let w = self.camera.width as usize;
         let n = self.camera.pixel_count();
-        let view = View::new(&self.camera, pose);
+        let eye = eye_at(&self.camera, pose);
         frame.width = self.camera.width;
         frame.height = self.camera.height;
         let dirs = &self.rays.dirs_camera;
@@ -249,12 +235,12 @@ impl CpuRenderer {
         // packets of rays for a small one (the same hits either way, bit for bit).
         let mut hits: Vec<Option<Hit>> = vec![None; n];
         if n >= PRIMARY_MIN_PIXELS {
-            scene.bvh.primary_hits(&self.grid, &view.eye, &mut hits);
+            scene.bvh.primary_hits(&self.grid, &eye, &mut hits);
         } else {
             hits.par_chunks_mut(w * TILE)
                 .zip(dirs.par_chunks(w * TILE))
                 .for_each(|(hit_block, dir_block)| {
-                    view.cast_block(scene, dir_block, w, |i, r| hit_block[i] = r.map(|(h, _)| h));
+                    cast_block(&eye, scene, dir_block, w, |i, r| hit_block[i] = r);
                 });
         }
         frame.depth_mm.resize(n, 0.0);
@@ -279,7 +265,7 @@ impl CpuRenderer {
                 .for_each(|((rgb_row, hit_row), dir_row)| {
                     for ((px, slot), &dir) in rgb_row.iter_mut().zip(hit_row).zip(dir_row) {
                         *px = slot.map_or([0; 3], |hit| {
-                            shade(scene, &hit, dir, view.eye.world_from_camera * dir)
+                            shade(scene, &hit, dir, eye.world_from_camera * dir)
                         });
                     }
                 });
@@ -288,7 +274,7 @@ impl CpuRenderer {
         }
 
         if channels.normals {
-            let camera_from_world = view.eye.world_from_camera.transpose();
+            let camera_from_world = eye.world_from_camera.transpose();
             frame.normals_camera.resize(n, [0.0; 3]);
             frame
                 .normals_camera
@@ -378,11 +364,11 @@ impl DepthRenderer {
                 expected: n,
             });
         }
-        let view = View::new(&self.camera, pose);
+        let eye = eye_at(&self.camera, pose);
         let dirs = &self.rays.dirs_camera;
         let w = self.camera.width as usize;
         if w >= PACKET_MIN_WIDTH {
-            self.render_packets(scene, &view, depth_mm, branch_ids);
+            self.render_packets(scene, &eye, depth_mm, branch_ids);
             return Ok(());
         }
         // Small grids cast single rays on the wide tree: neighbouring rays are ≈ 4–8° apart
@@ -390,7 +376,7 @@ impl DepthRenderer {
         match branch_ids {
             Some(ids) => {
                 for ((depth, id), d) in depth_mm.iter_mut().zip(ids.iter_mut()).zip(dirs) {
-                    match view.cast_one(scene, *d) {
+                    match eye.cast(&scene.bvh, *d) {
                         Some(hit) => {
                             *depth = hit.t_mm * d.z;
                             *id = hit_branch(scene, &hit);
@@ -404,7 +390,7 @@ impl DepthRenderer {
             }
             None => {
                 for (depth, d) in depth_mm.iter_mut().zip(dirs) {
-                    *depth = view.cast_one(scene, *d).map_or(0.0, |h| h.t_mm * d.z);
+                    *depth = eye.cast(&scene.bvh, *d).map_or(0.0, |h| h.t_mm * d.z);
                 }
             }
         }
@@ -416,7 +402,7 @@ impl DepthRenderer {
     fn render_packets(
         &self,
         scene: &Scene,
-        view: &View,
+        eye: &PrimaryView,
         depth_mm: &mut [f32],
         branch_ids: Option<&mut [u16]>,
     ) {
@@ -429,8 +415,8 @@ impl DepthRenderer {
                     .zip(ids.chunks_mut(w * TILE))
                     .zip(dirs.chunks(w * TILE))
                 {
-                    view.cast_block(scene, dir_block, w, |i, r| match r {
-                        Some((hit, _)) => {
+                    cast_block(eye, scene, dir_block, w, |i, r| match r {
+                        Some(hit) => {
                             depth_block[i] = hit.t_mm * dir_block[i].z;
                             id_block[i] = hit_branch(scene, &hit);
                         }
@@ -445,8 +431,8 @@ impl DepthRenderer {
                 for (depth_block, dir_block) in
                     depth_mm.chunks_mut(w * TILE).zip(dirs.chunks(w * TILE))
                 {
-                    view.cast_block(scene, dir_block, w, |i, r| {
-                        depth_block[i] = r.map_or(0.0, |(h, _)| h.t_mm * dir_block[i].z);
+                    cast_block(eye, scene, dir_block, w, |i, r| {
+                        depth_block[i] = r.map_or(0.0, |h| h.t_mm * dir_block[i].z);
                     });
                 }
             }

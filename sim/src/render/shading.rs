@@ -228,13 +228,7 @@ pub fn linear_to_srgb(x: f32) -> f32 {
     }
 }
 
-/// Tone-maps and encodes linear radiance to 8-bit sRGB: the nearest code of
-/// `linear_to_srgb(tone_map(radiance, exposure))` computed exactly, by table (see
-/// `render::srgb8`). The shader evaluates that f32 chain itself and lands one code off on a few
-/// values in a million (14 of 2,000,000 evenly spaced radiances).
-pub fn encode_srgb8(radiance: [f32; 3], exposure: f32) -> [u8; 3] {
-    super::srgb8::encode_srgb8(radiance, exposure)
-}
+pub use super::srgb8::encode_srgb8;
 
 #[cfg(test)]
 mod tests {

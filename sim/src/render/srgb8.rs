@@ -103,10 +103,12 @@ pub(crate) fn linear_to_srgb8(linear: f32) -> u8 {
     linear_table().code(linear)
 }
 
-/// Linear radiance → 8-bit sRGB through the exposure curve `1 − exp(−exposure · radiance)`:
-/// the nearest code of the exact curve (negative and NaN radiance give 0).
+/// Tone-maps and encodes linear radiance to 8-bit sRGB: the nearest code of
+/// `linear_to_srgb(tone_map(radiance, exposure))` computed exactly, by table (negative and NaN
+/// radiance give 0). The shader evaluates that f32 chain itself and lands one code off on a few
+/// values in a million (14 of 2,000,000 evenly spaced radiances).
 #[inline]
-pub(crate) fn encode_srgb8(radiance: [f32; 3], exposure: f32) -> [u8; 3] {
+pub fn encode_srgb8(radiance: [f32; 3], exposure: f32) -> [u8; 3] {
     let table = exposed_table();
     radiance.map(|r| table.code(exposure * r.max(0.0)))
 }
