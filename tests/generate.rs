@@ -227,7 +227,7 @@ fn resume_after_a_kill_gives_the_same_bytes() {
     let started = Instant::now();
     loop {
         let n = std::fs::read_dir(&records).map_or(0, Iterator::count);
-        if n >= 3 || started.elapsed() > Duration::from_secs(120) {
+        if n >= 6 || started.elapsed() > Duration::from_secs(120) {
             break;
         }
         std::thread::sleep(Duration::from_millis(20));
@@ -238,6 +238,29 @@ fn resume_after_a_kill_gives_the_same_bytes() {
         !killed.join("manifest.json").exists(),
         "the child finished before it was killed; make the job longer"
     );
+    // Damage three finished frames the way disks and people do: a frame file cut short, a frame
+    // file removed, a record cut short. Resume must make those frames again, not vouch for them.
+    let mut done: Vec<String> = std::fs::read_dir(&records)
+        .expect("records")
+        .filter_map(Result::ok)
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".json"))
+        .collect();
+    done.sort();
+    assert!(
+        done.len() >= 6,
+        "only {} frames before the kill",
+        done.len()
+    );
+    let index = |name: &str| name.trim_end_matches(".json").to_owned();
+    let rgb = killed.join(format!("rgb/{}.png", index(&done[0])));
+    let bytes = std::fs::read(&rgb).expect("rgb");
+    std::fs::write(&rgb, &bytes[..30]).expect("truncate rgb");
+    std::fs::remove_file(killed.join(format!("clean/{}.png", index(&done[1])))).expect("rm clean");
+    let record = records.join(&done[2]);
+    let text = std::fs::read(&record).expect("record");
+    std::fs::write(&record, &text[..text.len() / 2]).expect("truncate record");
+
     let s = scenario(40);
     let resume = GenerateOptions {
         resume: true,
@@ -245,10 +268,66 @@ fn resume_after_a_kill_gives_the_same_bytes() {
     };
     let summary = generate(&s, &killed, &resume, &|_| {}).expect("resume");
     assert!(summary.resumed_frames >= 3, "{}", summary.resumed_frames);
+    assert!(
+        summary.resumed_frames <= done.len() - 3,
+        "resumed {} of {} finished frames, 3 of them damaged",
+        summary.resumed_frames,
+        done.len()
+    );
     let whole = root.path().join("whole");
     run(&s, &whole, &GenerateOptions::default());
     assert_eq!(files(&whole), files(&killed));
     // Resuming a finished job is a no-op.
     let again = generate(&s, &killed, &resume, &|_| {}).expect("resume finished");
     assert_eq!(again.resumed_frames, 40);
+    // ... while it is intact: a damaged finished dataset is refused, not vouched for.
+    let depth = killed.join("depth/000004.exr");
+    let bytes = std::fs::read(&depth).expect("depth");
+    std::fs::write(&depth, &bytes[..bytes.len() - 1]).expect("truncate depth");
+    let err = generate(&s, &killed, &resume, &|_| {}).expect_err("damaged dataset");
+    assert!(err.is_bad_input(), "{err}");
+    let message = err.to_string();
+    assert!(
+        message.contains("damaged") && message.contains("depth/000004.exr"),
+        "{message}"
+    );
+}
+
+#[test]
+fn bad_input_found_at_a_later_patient_leaves_nothing() {
+    // Four patients, each with its own small airway: a start 110 mm down the trachea fits
+    // patient 1 (seed-derived) and not patient 3, whose trachea is shorter. Shard 1/2 owns
+    // patients 1 and 3, so patient 1's files are written before patient 3 is found wrong.
+    let text = r#"schema = 1
+[scenario]
+name = "four"
+seed = 4
+patients = 4
+[airway]
+preset = "adult"
+host_points = 2000
+[camera]
+width = 32
+height = 32
+[flight]
+kind = "route"
+route = ["Trachea", "RMB"]
+start_mm = 110.0
+frames = 1
+[render]
+subframes = 1
+[output]
+shard_chunk_frames = 1
+"#;
+    let s = bronchosim_scenarios::from_str(text, "four.toml").expect("valid scenario");
+    let root = tempfile::tempdir().expect("tempdir");
+    let out = root.path().join("out");
+    let shard = GenerateOptions {
+        shard: "1/2".parse::<Shard>().expect("shard"),
+        ..GenerateOptions::default()
+    };
+    let err = generate(&s, &out, &shard, &|_| {}).expect_err("patient 3's trachea is too short");
+    assert!(err.is_bad_input(), "{err}");
+    assert!(err.to_string().contains("patient 3"), "{err}");
+    assert!(!out.exists(), "a failed job left {out:?} behind");
 }

@@ -8,7 +8,9 @@
 //!
 //! Frames are rendered in parallel, each from its own seeded streams, so the bytes do not depend
 //! on the thread count; an interrupted job is finished by running it again with `resume`, which
-//! skips the frames whose record exists and gives the same bytes as an uninterrupted run.
+//! skips the frames whose record exists and whose files still have the sizes and hashes the
+//! record lists (a frame damaged or removed since is made again), and gives the same bytes as an
+//! uninterrupted run.
 
 use std::collections::BTreeSet;
 use std::fs;
@@ -17,8 +19,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use bronchosim::artifacts::{ArtifactKind, DegradedThresholds};
 use bronchosim::dataset::{
-    self, Conventions, DATASET_SCHEMA, DatasetError, FRAME_DIRS, FrameRecord, LandmarkRecord,
-    MANIFEST, Manifest, PARTIAL_DIR, Seeds, Shard, frame_file, patient_dir, write_atomic,
+    self, Conventions, DATASET_SCHEMA, DatasetError, FRAME_DIRS, FileEntry, FrameRecord,
+    LandmarkRecord, MANIFEST, Manifest, PARTIAL_DIR, Seeds, Shard, frame_file, hash_file,
+    patient_dir, sha256_hex, write_atomic,
 };
 use bronchosim::images::{self, ImageError};
 use bronchosim::pose::{StampedPose, to_tum};
@@ -117,6 +120,17 @@ pub enum GenerateError {
     /// The world could not be built or a frame not simulated.
     #[error("{0}")]
     Simulate(#[from] SimulateError),
+    /// Patient `patient`'s world could not be built (a multi-patient job: each patient has its
+    /// own airway and flight, so a route may fit one patient and not the next).
+    #[error("patient {patient} (seed {seed}): {source}")]
+    Patient {
+        /// The patient, from 0.
+        patient: usize,
+        /// Its derived seed.
+        seed: u64,
+        /// What went wrong.
+        source: SimulateError,
+    },
     /// An image could not be encoded.
     #[error("image: {0}")]
     Image(#[from] ImageError),
@@ -130,7 +144,9 @@ impl GenerateError {
     pub fn is_bad_input(&self) -> bool {
         match self {
             GenerateError::Scenario(_) | GenerateError::Output { .. } => true,
-            GenerateError::Simulate(e) => e.is_bad_input(),
+            GenerateError::Simulate(e) | GenerateError::Patient { source: e, .. } => {
+                e.is_bad_input()
+            }
             GenerateError::Image(_) | GenerateError::Dataset(_) => false,
         }
     }
@@ -290,6 +306,64 @@ fn record_path(partial: &Path, patient: usize, index: usize) -> PathBuf {
         .join(format!("{index:06}.json"))
 }
 
+/// What the resume folder keeps of a finished frame, written after its files: its
+/// `frames.jsonl` line, and the size and hash of every file it wrote. A later `--resume` keeps
+/// the frame only while those files are still exactly these bytes, so a frame damaged, truncated
+/// or removed after it was written is made again rather than vouched for in the manifest.
+#[derive(Debug, Serialize, Deserialize)]
+struct ResumeRecord {
+    /// The frame's line of `frames.jsonl`, newline included.
+    line: String,
+    /// The frame's files, paths relative to the dataset folder.
+    files: Vec<FileEntry>,
+}
+
+impl ResumeRecord {
+    fn new(record: &FrameRecord, files: &[(String, Vec<u8>)]) -> ResumeRecord {
+        ResumeRecord {
+            line: record.to_line(),
+            files: files
+                .iter()
+                .map(|(path, bytes)| FileEntry {
+                    path: path.clone(),
+                    size: bytes.len() as u64,
+                    sha256: sha256_hex(bytes),
+                })
+                .collect(),
+        }
+    }
+
+    /// The record at `path`, if it is readable.
+    fn read(path: &Path) -> Result<ResumeRecord, DatasetError> {
+        let text = fs::read_to_string(path).map_err(|source| DatasetError::Io {
+            action: "read",
+            source,
+            path: path.to_path_buf(),
+        })?;
+        serde_json::from_str(&text).map_err(|e| DatasetError::Corrupt {
+            what: format!("unreadable frame record ({e})"),
+            path: path.to_path_buf(),
+        })
+    }
+
+    /// Whether every file of the frame is in `dataset_dir` with the recorded size and hash.
+    fn files_intact(&self, dataset_dir: &Path) -> bool {
+        self.files.iter().all(|entry| {
+            hash_file(&dataset_dir.join(&entry.path))
+                .is_ok_and(|(size, sha256)| size == entry.size && sha256 == entry.sha256)
+        })
+    }
+}
+
+/// Whether frame `index` of `patient` was finished by an earlier run and is still intact: its
+/// record is readable and its files are the bytes it lists. Anything else (no record, a record
+/// cut short by a kill or damaged since, a frame file changed or missing) means the frame must
+/// be made (again).
+fn frame_intact(dataset_dir: &Path, partial: &Path, patient: usize, index: usize) -> bool {
+    ResumeRecord::read(&record_path(partial, patient, index))
+        .is_ok_and(|record| record.files_intact(dataset_dir))
+}
+
 /// Files and folders a dataset consists of at its top level: what `force` may remove.
 fn is_dataset_entry(name: &str) -> bool {
     name == MANIFEST
@@ -440,10 +514,10 @@ pub fn generate(
 
     // Build the first patient before touching the folder, so that a route this airway lacks is
     // reported with nothing written.
-    let mut first = match owned_patients.first() {
+    let first = match owned_patients.first() {
         Some(&p) => {
             progress(Progress::Preparing { patient: p });
-            Some(PatientWorld::build(scenario, p, &options.scenario_dir)?)
+            Some(build_patient(scenario, p, &options.scenario_dir)?)
         }
         None => None,
     };
@@ -451,6 +525,16 @@ pub fn generate(
         Start::Fresh => false,
         Start::Resume => true,
         Start::Complete(manifest) => {
+            // A finished dataset is only vouched for while it is the bytes its manifest lists.
+            manifest
+                .verify(&dataset_dir)
+                .map_err(|e| GenerateError::Output {
+                    reason: format!(
+                        "--resume: the finished dataset in this folder is damaged ({e}); pass \
+                         --force to make it again"
+                    ),
+                    path: dataset_dir.clone(),
+                })?;
             let frames: usize = (0..patients as usize)
                 .map(|p| {
                     owned_frames(
@@ -475,6 +559,82 @@ pub fn generate(
             });
         }
     };
+    let created = !dataset_dir.exists();
+    let result = write_dataset(Plan {
+        scenario,
+        options,
+        progress,
+        dataset_dir: dataset_dir.clone(),
+        resuming,
+        job,
+        first,
+        owned_patients,
+        scenario_json,
+        asked,
+    });
+    if let Err(e) = &result
+        && e.is_bad_input()
+        && !resuming
+    {
+        // A fresh start found the folder empty of this job's files (or `force` cleared them),
+        // so every dataset entry in it now is this run's: bad input found after the first
+        // patient (a route that fits one patient's airway and not the next) leaves nothing.
+        remove_dataset_entries(&dataset_dir, created);
+    }
+    result
+}
+
+/// What [`generate`] has settled before it writes: the job, the folder, the first world.
+struct Plan<'a> {
+    scenario: &'a Scenario,
+    options: &'a GenerateOptions,
+    progress: &'a (dyn Fn(Progress) + Sync),
+    dataset_dir: PathBuf,
+    resuming: bool,
+    job: Job,
+    first: Option<PatientWorld>,
+    owned_patients: Vec<usize>,
+    scenario_json: serde_json::Value,
+    asked: Backend,
+}
+
+/// Removes the dataset files and folders of `dir` (and `dir` itself when this run created it
+/// and nothing else is left), after a run that failed on bad input. Best effort: the error being
+/// reported matters more than a file that cannot be removed.
+fn remove_dataset_entries(dir: &Path, created: bool) {
+    if let Ok(read) = fs::read_dir(dir) {
+        for entry in read.filter_map(Result::ok) {
+            if is_dataset_entry(&entry.file_name().to_string_lossy()) {
+                let path = entry.path();
+                let _ = if path.is_dir() {
+                    fs::remove_dir_all(&path)
+                } else {
+                    fs::remove_file(&path)
+                };
+            }
+        }
+    }
+    if created {
+        // Fails (and keeps the folder) when anything else is in it.
+        let _ = fs::remove_dir(dir);
+    }
+}
+
+/// Writes the frames of every owned patient, then `frames.jsonl`, `poses.tum` and the manifest.
+fn write_dataset(plan: Plan<'_>) -> Result<GenerateSummary, GenerateError> {
+    let Plan {
+        scenario,
+        options,
+        progress,
+        dataset_dir,
+        resuming,
+        job,
+        mut first,
+        owned_patients,
+        scenario_json,
+        asked,
+    } = plan;
+    let patients = scenario.scenario.patients;
     let partial = dataset_dir.join(PARTIAL_DIR);
     if !resuming {
         let text = serde_json::to_string_pretty(&job).unwrap_or_default() + "\n";
@@ -495,7 +655,7 @@ pub fn generate(
             Some(w) => w,
             None => {
                 progress(Progress::Preparing { patient: p });
-                PatientWorld::build(scenario, p, &options.scenario_dir)?
+                build_patient(scenario, p, &options.scenario_dir)?
             }
         };
         let prefix = if patients > 1 {
@@ -515,11 +675,15 @@ pub fn generate(
         total_frames += frames.len();
         write_shared_files(scenario, &world, &dataset_dir, &prefix)?;
 
-        let todo: Vec<usize> = frames
-            .iter()
-            .copied()
-            .filter(|&i| !record_path(&partial, p, i).exists())
-            .collect();
+        let todo: Vec<usize> = if resuming {
+            frames
+                .par_iter()
+                .copied()
+                .filter(|&i| !frame_intact(&dataset_dir, &partial, p, i))
+                .collect()
+        } else {
+            frames.clone()
+        };
         let skipped = frames.len() - todo.len();
         resumed += skipped;
         done.fetch_add(skipped, Ordering::Relaxed);
@@ -542,7 +706,12 @@ pub fn generate(
                 for (rel, bytes) in &files {
                     write_atomic(&dataset_dir.join(rel), bytes)?;
                 }
-                write_atomic(&record_path(&partial, p, i), record.to_line().as_bytes())?;
+                let resume = ResumeRecord::new(&record, &files);
+                let text = serde_json::to_string(&resume).map_err(|e| DatasetError::Corrupt {
+                    what: format!("the frame record cannot be written as JSON ({e})"),
+                    path: record_path(&partial, p, i),
+                })?;
+                write_atomic(&record_path(&partial, p, i), text.as_bytes())?;
                 t.write_ms = clock.elapsed().as_secs_f64() * 1e3;
                 let n = done.fetch_add(1, Ordering::Relaxed) + 1;
                 progress(Progress::Frames {
@@ -560,11 +729,7 @@ pub fn generate(
         let mut lines = String::new();
         for &i in &frames {
             let path = record_path(&partial, p, i);
-            let line = fs::read_to_string(&path).map_err(|source| DatasetError::Io {
-                action: "read",
-                source,
-                path: path.clone(),
-            })?;
+            let line = ResumeRecord::read(&path)?.line;
             let record: FrameRecord =
                 serde_json::from_str(&line).map_err(|e| DatasetError::Corrupt {
                     what: format!("unreadable frame record ({e})"),
@@ -612,6 +777,26 @@ pub fn generate(
         fallback,
         manifest,
         times,
+    })
+}
+
+/// Patient `patient`'s world; errors name the patient when there are several.
+fn build_patient(
+    scenario: &Scenario,
+    patient: usize,
+    scenario_dir: &Path,
+) -> Result<PatientWorld, GenerateError> {
+    let patients = scenario.scenario.patients;
+    PatientWorld::build(scenario, patient, scenario_dir).map_err(|source| {
+        if patients > 1 {
+            GenerateError::Patient {
+                patient,
+                seed: patient_seed(scenario.scenario.seed, patients, patient),
+                source,
+            }
+        } else {
+            GenerateError::Simulate(source)
+        }
     })
 }
 
