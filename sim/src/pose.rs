@@ -104,13 +104,13 @@ pub enum PoseError {
         /// Its norm.
         norm: f32,
     },
-    /// A TUM line is malformed.
-    #[error("line {line}: expected \"t tx ty tz qx qy qz qw\", got {got:?} in {path}")]
+    /// A TUM line is malformed, holds a value that is not allowed, or is out of time order.
+    #[error("line {line}: {reason}: {path}")]
     TumLine {
         /// 1-based line number.
         line: usize,
-        /// The offending text.
-        got: String,
+        /// What is wrong with the line and what is allowed.
+        reason: String,
         /// The file.
         path: String,
     },
@@ -178,33 +178,90 @@ pub fn to_tum(trajectory: &[StampedPose]) -> String {
     s
 }
 
-/// Parses TUM text; blank lines and `#` comments are skipped. `path` is only used in errors.
+/// How far from 1 a TUM quaternion's norm may be. Looser than [`Pose`]'s `FromStr` (1e-3):
+/// files written by other tools (evo, ORB-SLAM) round the components to 6-7 digits.
+pub const TUM_QUAT_NORM_TOLERANCE: f32 = 1e-2;
+
+/// The names of a TUM line's eight values, for messages.
+const TUM_FIELDS: [&str; 8] = ["t", "tx", "ty", "tz", "qx", "qy", "qz", "qw"];
+
+/// Why one TUM line (already trimmed, not blank or a comment) is not a pose after `previous_t`.
+fn parse_tum_line(line: &str, previous_t: Option<f64>) -> Result<StampedPose, String> {
+    let parts: Vec<&str> = line.split_whitespace().collect();
+    if parts.len() != TUM_FIELDS.len() {
+        return Err(format!(
+            "expected 8 numbers \"t tx ty tz qx qy qz qw\", got {} in {line:?}",
+            parts.len()
+        ));
+    }
+    // The time is kept as f64; the pose values are read straight into f32 (not through f64)
+    // so that what `to_tum` wrote reads back bit for bit.
+    let mut t_s = 0f64;
+    let mut v = [0f32; 7];
+    for (k, (text, name)) in parts.iter().zip(TUM_FIELDS).enumerate() {
+        let wide: f64 = text
+            .parse()
+            .map_err(|_| format!("{name} = {text:?} is not a number (in {line:?})"))?;
+        if !wide.is_finite() {
+            return Err(format!(
+                "{name} = {text} is not finite: every value must be a finite number"
+            ));
+        }
+        if k == 0 {
+            t_s = wide;
+            continue;
+        }
+        let narrow: f32 = text.parse().unwrap_or(f32::INFINITY);
+        if !narrow.is_finite() {
+            return Err(format!(
+                "{name} = {text} is out of range: allowed magnitudes up to {:e}",
+                f32::MAX
+            ));
+        }
+        v[k - 1] = narrow;
+    }
+    if let Some(previous) = previous_t
+        && t_s <= previous
+    {
+        return Err(format!(
+            "t = {} s does not come after the previous pose's {previous} s (time stamps must \
+             increase strictly: a repeated stamp would make matching poses ambiguous)",
+            parts[0]
+        ));
+    }
+    let q = Quat::from_xyzw(v[3], v[4], v[5], v[6]);
+    let norm = q.length();
+    if (norm - 1.0).abs() > TUM_QUAT_NORM_TOLERANCE {
+        return Err(format!(
+            "quaternion (qx qy qz qw) has norm {norm}: allowed a unit quaternion, norm within \
+             {TUM_QUAT_NORM_TOLERANCE} of 1"
+        ));
+    }
+    Ok(StampedPose {
+        t_s,
+        pose: Pose::new(q, Vec3::new(v[0], v[1], v[2])),
+    })
+}
+
+/// Parses TUM text; blank lines and `#` comments are skipped. Every value must be finite,
+/// every quaternion unit (within [`TUM_QUAT_NORM_TOLERANCE`]) and the time stamps must increase
+/// strictly, so that matching two trajectories by stamp has one answer. `path` is only used in
+/// errors.
 pub fn parse_tum(text: &str, path: &str) -> Result<Vec<StampedPose>, PoseError> {
-    let mut out = Vec::new();
+    let mut out: Vec<StampedPose> = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let line = line.trim();
         if line.is_empty() || line.starts_with('#') {
             continue;
         }
-        let bad = || PoseError::TumLine {
-            line: i + 1,
-            got: line.to_owned(),
-            path: path.to_owned(),
-        };
-        let (t, rest) = line.split_once(char::is_whitespace).ok_or_else(bad)?;
-        let t_s: f64 = t.parse().map_err(|_| bad())?;
-        let v = parse_seven(rest).ok_or_else(bad)?;
-        if !t_s.is_finite() {
-            return Err(bad());
-        }
-        let q = Quat::from_xyzw(v[3], v[4], v[5], v[6]);
-        if (q.length() - 1.0).abs() > 1e-2 {
-            return Err(bad());
-        }
-        out.push(StampedPose {
-            t_s,
-            pose: Pose::new(q, Vec3::new(v[0], v[1], v[2])),
-        });
+        let pose = parse_tum_line(line, out.last().map(|p| p.t_s)).map_err(|reason| {
+            PoseError::TumLine {
+                line: i + 1,
+                reason,
+                path: path.to_owned(),
+            }
+        })?;
+        out.push(pose);
     }
     Ok(out)
 }
@@ -250,6 +307,46 @@ mod tests {
         let p = Vec3::new(0.5, -0.25, 4.0);
         let back = pose.inverse().transform_point(pose.transform_point(p));
         assert!((back - p).length() < 1e-5);
+    }
+
+    /// The message of the one error `text` gives.
+    fn tum_error(text: &str) -> String {
+        parse_tum(text, "x.tum")
+            .expect_err("the text is rejected")
+            .to_string()
+    }
+
+    #[test]
+    fn repeated_or_decreasing_tum_stamps_are_rejected_with_the_line() {
+        let e = tum_error("0 0 0 0 0 0 0 1\n# c\n\n0 1 2 3 0 0 0 1\n");
+        assert!(e.starts_with("line 4: t = 0 s does not come after"), "{e}");
+        assert!(e.ends_with(": x.tum"), "{e}");
+        let e = tum_error("1 0 0 0 0 0 0 1\n0.5 0 0 0 0 0 0 1\n");
+        assert!(
+            e.contains("line 2: t = 0.5 s") && e.contains("increase strictly"),
+            "{e}"
+        );
+        assert!(parse_tum("0 0 0 0 0 0 0 1\n0.1 0 0 0 0 0 0 1\n", "x").is_ok());
+    }
+
+    #[test]
+    fn a_bad_tum_value_is_named_with_why() {
+        let e = tum_error("0 0 0 0 0 0 0 2\n");
+        assert!(
+            e.contains("line 1: quaternion (qx qy qz qw) has norm 2"),
+            "{e}"
+        );
+        assert!(e.contains("within 0.01 of 1"), "{e}");
+        let e = tum_error("0 nan 0 0 0 0 0 1\n");
+        assert!(e.contains("tx = nan is not finite"), "{e}");
+        let e = tum_error("inf 0 0 0 0 0 0 1\n");
+        assert!(e.contains("t = inf is not finite"), "{e}");
+        let e = tum_error("0 0 1e39 0 0 0 0 1\n");
+        assert!(e.contains("ty = 1e39 is out of range"), "{e}");
+        let e = tum_error("0 0 0 x 0 0 0 1\n");
+        assert!(e.contains("tz = \"x\" is not a number"), "{e}");
+        let e = tum_error("0 0 0 0 0 0 1\n");
+        assert!(e.contains("expected 8 numbers"), "{e}");
     }
 
     #[test]
