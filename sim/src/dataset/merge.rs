@@ -4,7 +4,9 @@ use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use super::{DatasetError, FileEntry, Manifest, io_err, list_files, write_atomic};
+use super::{
+    DatasetError, FileEntry, MANIFEST, Manifest, PARTIAL_DIR, io_err, list_files, write_atomic,
+};
 
 /// Whether a manifest path is a `frames.jsonl` (the only file shards split by lines), and which
 /// patient it belongs to.
@@ -31,7 +33,7 @@ pub fn merge(shard_dirs: &[PathBuf], out: &Path) -> Result<Manifest, DatasetErro
     }
     let manifests: Vec<Manifest> = shard_dirs
         .iter()
-        .map(|d| Manifest::load(d))
+        .map(|d| load_shard(d))
         .collect::<Result<_, _>>()?;
     let first = &manifests[0];
     let Some(shard0) = first.shard else {
@@ -156,7 +158,7 @@ pub fn merge(shard_dirs: &[PathBuf], out: &Path) -> Result<Manifest, DatasetErro
         }
     }
 
-    let staging = staging_dir(out)?;
+    let (staging, created) = staging_dir(out)?;
     let result = (|| {
         for (path, (_, dir)) in &sources {
             let from = dir.join(path);
@@ -189,12 +191,41 @@ pub fn merge(shard_dirs: &[PathBuf], out: &Path) -> Result<Manifest, DatasetErro
     })();
     if result.is_err() {
         let _ = fs::remove_dir_all(&staging);
+        // The folders made for `out`'s parent hold nothing else: nothing of this run is left.
+        if let Some(created) = created {
+            let _ = fs::remove_dir_all(created);
+        }
     }
     result
 }
 
-/// A fresh staging folder beside `out`; refuses an `out` that is a file or a non-empty folder.
-fn staging_dir(out: &Path) -> Result<PathBuf, DatasetError> {
+/// The manifest of the shard folder `dir`; a folder without one is named as not a shard (with
+/// what it is instead, where that is clear) rather than reported as an unreadable file.
+fn load_shard(dir: &Path) -> Result<Manifest, DatasetError> {
+    if !dir.join(MANIFEST).is_file() {
+        let what = if !dir.exists() {
+            "no such folder"
+        } else if !dir.is_dir() {
+            "a file, not a folder"
+        } else if dir.join("bench.json").is_file() {
+            "no manifest.json; it holds a bench.json: join bench shards with `bronchosim bench \
+             --merge`"
+        } else if dir.join(PARTIAL_DIR).is_dir() {
+            "no manifest.json: its `generate` job did not finish; re-run it to resume"
+        } else {
+            "no manifest.json"
+        };
+        return Err(mismatch(format!(
+            "not a dataset shard: {} ({what})",
+            dir.display()
+        )));
+    }
+    Manifest::load(dir)
+}
+
+/// A fresh staging folder beside `out`, and the outermost folder created for `out`'s parent, if
+/// one was; refuses an `out` that is a file or a non-empty folder.
+fn staging_dir(out: &Path) -> Result<(PathBuf, Option<PathBuf>), DatasetError> {
     if out.is_file() {
         return Err(mismatch(format!(
             "--out must be a folder, but a file is there: {}",
@@ -214,6 +245,11 @@ fn staging_dir(out: &Path) -> Result<PathBuf, DatasetError> {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
+    let created = parent
+        .ancestors()
+        .take_while(|a| !a.as_os_str().is_empty() && !a.exists())
+        .last()
+        .map(Path::to_path_buf);
     fs::create_dir_all(&parent).map_err(io_err("create folder", &parent))?;
     let name = out
         .file_name()
@@ -224,5 +260,5 @@ fn staging_dir(out: &Path) -> Result<PathBuf, DatasetError> {
         fs::remove_dir_all(&staging).map_err(io_err("remove", &staging))?;
     }
     fs::create_dir_all(&staging).map_err(io_err("create folder", &staging))?;
-    Ok(staging)
+    Ok((staging, created))
 }

@@ -32,7 +32,7 @@ use sha2::{Digest as _, Sha256};
 
 pub use merge::merge;
 pub use record::{FrameRecord, LandmarkRecord};
-pub use sheet::contact_sheet;
+pub use sheet::{contact_sheet, contact_sheet_of};
 
 /// The manifest's file name.
 pub const MANIFEST: &str = "manifest.json";

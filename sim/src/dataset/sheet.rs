@@ -1,10 +1,10 @@
 //! Contact sheets: a grid of a dataset's frames, one row per channel, for a person to look at.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use image::{Rgb, RgbImage};
 
-use super::{DatasetError, frame_file};
+use super::{DatasetError, Manifest, frame_file, patient_dir};
 use crate::artifacts::ArtifactKind;
 
 /// One colour per artifact class, in mask-bit order (distinct at a glance). Sensor noise and
@@ -46,21 +46,48 @@ fn corrupt(path: &Path, what: String) -> DatasetError {
     }
 }
 
+/// The rows a contact sheet can have, top to bottom: folder and the file extensions it may use.
+const ROWS: [(&str, &[&str]); 4] = [
+    ("rgb", &["png"]),
+    ("clean", &["png"]),
+    ("depth", &["exr", "png"]),
+    ("masks", &["png"]),
+];
+
+/// One row to draw: its folder and the extension its frames have.
+struct Row {
+    folder: &'static str,
+    extension: &'static str,
+}
+
+/// Why a frame that should be there is not.
+fn missing(path: &Path) -> DatasetError {
+    corrupt(
+        path,
+        "frame file is missing (the dataset has this channel, so every frame must have it)"
+            .to_owned(),
+    )
+}
+
 fn open_rgb(path: &Path) -> Result<RgbImage, DatasetError> {
+    if !path.is_file() {
+        return Err(missing(path));
+    }
     image::open(path)
         .map(|i| i.into_rgb8())
         .map_err(|e| corrupt(path, format!("unreadable image ({e})")))
 }
 
-fn depth_tile(dir: &Path, index: usize) -> Result<Option<RgbImage>, DatasetError> {
-    let exr = dir.join(frame_file("depth", index, "exr"));
-    let png = dir.join(frame_file("depth", index, "png"));
-    let (w, h, depth_mm) = if exr.exists() {
-        crate::images::read_depth_exr(&exr)
-            .map_err(|e| corrupt(&exr, format!("unreadable depth ({e})")))?
-    } else if png.exists() {
-        let img = image::open(&png)
-            .map_err(|e| corrupt(&png, format!("unreadable depth ({e})")))?
+fn depth_tile(path: &Path) -> Result<RgbImage, DatasetError> {
+    if !path.is_file() {
+        return Err(missing(path));
+    }
+    let (w, h, depth_mm) = if path.extension().is_some_and(|e| e == "exr") {
+        crate::images::read_depth_exr(path)
+            .map_err(|e| corrupt(path, format!("unreadable depth ({e})")))?
+    } else {
+        let img = image::open(path)
+            .map_err(|e| corrupt(path, format!("unreadable depth ({e})")))?
             .into_luma16();
         let (w, h) = img.dimensions();
         (
@@ -68,8 +95,6 @@ fn depth_tile(dir: &Path, index: usize) -> Result<Option<RgbImage>, DatasetError
             h,
             img.pixels().map(|p| f32::from(p.0[0]) / 100.0).collect(),
         )
-    } else {
-        return Ok(None);
     };
     // Log scale from 1 mm (bright) to 100 mm (dark): bronchoscopic depth spans two decades.
     let mut tile = RgbImage::new(w, h);
@@ -80,12 +105,12 @@ fn depth_tile(dir: &Path, index: usize) -> Result<Option<RgbImage>, DatasetError
             Rgb([0, 0, 0])
         };
     }
-    Ok(Some(tile))
+    Ok(tile)
 }
 
-fn mask_tile(path: &Path) -> Result<Option<RgbImage>, DatasetError> {
-    if !path.exists() {
-        return Ok(None);
+fn mask_tile(path: &Path) -> Result<RgbImage, DatasetError> {
+    if !path.is_file() {
+        return Err(missing(path));
     }
     let img = image::open(path)
         .map_err(|e| corrupt(path, format!("unreadable mask ({e})")))?
@@ -104,17 +129,96 @@ fn mask_tile(path: &Path) -> Result<Option<RgbImage>, DatasetError> {
         }
         *px = Rgb(c);
     }
-    Ok(Some(tile))
+    Ok(tile)
 }
 
 /// A contact sheet of `columns` frames evenly spread over frames `0..frame_count` of the dataset
 /// (or patient) folder `dir`: one row each for `rgb/`, `clean/`, `depth/` (log-scaled, near
-/// bright) and `masks/` (a colour per artifact class), for the channels the folder has. Frames
-/// are separated by a 2-pixel gap.
+/// bright) and `masks/` (a colour per artifact class), for the channel folders `dir` has. Frames
+/// are separated by a 2-pixel gap. A frame missing from a channel folder is an error naming it.
+/// [`contact_sheet_of`] takes the channels from the manifest instead, so that a deleted folder
+/// is noticed too.
 pub fn contact_sheet(
     dir: &Path,
     frame_count: usize,
     columns: usize,
+) -> Result<RgbImage, DatasetError> {
+    let rows = ROWS
+        .iter()
+        .filter(|(folder, _)| dir.join(folder).is_dir())
+        .map(|&(folder, extensions)| {
+            // The first extension whose first frame is there (depth is EXR or 16-bit PNG).
+            let extension = extensions
+                .iter()
+                .copied()
+                .find(|e| dir.join(frame_file(folder, 0, e)).is_file())
+                .unwrap_or(extensions[0]);
+            Row { folder, extension }
+        })
+        .collect();
+    draw(dir, frame_count, columns, rows)
+}
+
+/// The contact sheet of patient `patient` of the dataset in `dataset` whose manifest is
+/// `manifest`, as [`contact_sheet`] draws it, with one row per channel the manifest lists: a
+/// listed channel whose folder or frame is gone is an error naming the missing file. A shard is
+/// refused: it holds only some of the frames.
+pub fn contact_sheet_of(
+    dataset: &Path,
+    manifest: &Manifest,
+    patient: usize,
+    columns: usize,
+) -> Result<RgbImage, DatasetError> {
+    if let Some(shard) = manifest.shard {
+        return Err(corrupt(
+            dataset,
+            format!(
+                "this folder is shard {shard} of a dataset (of {} shards) and holds only its own \
+                 frames: join the shards with `bronchosim merge` first and draw the merged folder",
+                shard.count
+            ),
+        ));
+    }
+    let Some(frame_count) = manifest.frames.get(patient).copied().flatten() else {
+        return Err(corrupt(
+            dataset,
+            format!(
+                "patient {patient} is not in this dataset (it has {} patients)",
+                manifest.frames.len()
+            ),
+        ));
+    };
+    let (dir, prefix) = if manifest.frames.len() > 1 {
+        (
+            dataset.join(patient_dir(patient)),
+            format!("{}/", patient_dir(patient)),
+        )
+    } else {
+        (dataset.to_path_buf(), String::new())
+    };
+    let rows = ROWS
+        .iter()
+        .filter_map(|&(folder, extensions)| {
+            let listed = format!("{prefix}{folder}/");
+            let extension = manifest.files.iter().find_map(|f| {
+                let name = f.path.strip_prefix(&listed)?;
+                extensions
+                    .iter()
+                    .copied()
+                    .find(|e| name.ends_with(&format!(".{e}")))
+            })?;
+            Some(Row { folder, extension })
+        })
+        .collect();
+    draw(&dir, frame_count, columns, rows)
+}
+
+/// Draws the sheet of `rows` for `columns` frames of `0..frame_count` in `dir`.
+fn draw(
+    dir: &Path,
+    frame_count: usize,
+    columns: usize,
+    rows: Vec<Row>,
 ) -> Result<RgbImage, DatasetError> {
     if frame_count == 0 {
         return Err(corrupt(dir, "the dataset has no frames".to_owned()));
@@ -129,47 +233,47 @@ pub fn contact_sheet(
             }
         })
         .collect();
-    let mut rows: Vec<Vec<RgbImage>> = Vec::new();
-    for folder in ["rgb", "clean"] {
-        if dir.join(folder).is_dir() {
-            let row = picks
-                .iter()
-                .map(|&i| open_rgb(&dir.join(frame_file(folder, i, "png"))))
-                .collect::<Result<_, _>>()?;
-            rows.push(row);
-        }
-    }
-    if dir.join("depth").is_dir() {
-        let row: Vec<Option<RgbImage>> = picks
-            .iter()
-            .map(|&i| depth_tile(dir, i))
-            .collect::<Result<_, _>>()?;
-        rows.push(row.into_iter().flatten().collect());
-    }
-    if dir.join("masks").is_dir() {
-        let row: Vec<Option<RgbImage>> = picks
-            .iter()
-            .map(|&i| mask_tile(&dir.join(frame_file("masks", i, "png"))))
-            .collect::<Result<_, _>>()?;
-        rows.push(row.into_iter().flatten().collect());
-    }
-    rows.retain(|r| r.len() == columns);
-    let Some(first) = rows.first().and_then(|r| r.first()) else {
+    if rows.is_empty() {
         return Err(corrupt(
             dir,
             "no rgb/, clean/, depth/ or masks/ frames to show".to_owned(),
         ));
-    };
+    }
+    // Every tile with the file it came from, so that a size mismatch can name it.
+    let mut tiles: Vec<Vec<(PathBuf, RgbImage)>> = Vec::with_capacity(rows.len());
+    for row in &rows {
+        let mut line = Vec::with_capacity(columns);
+        for &i in &picks {
+            let path = dir.join(frame_file(row.folder, i, row.extension));
+            let tile = match row.folder {
+                "depth" => depth_tile(&path)?,
+                "masks" => mask_tile(&path)?,
+                _ => open_rgb(&path)?,
+            };
+            line.push((path, tile));
+        }
+        tiles.push(line);
+    }
+    let (first_path, first) = &tiles[0][0];
     let (tw, th) = first.dimensions();
+    for (path, tile) in tiles.iter().flatten() {
+        if tile.dimensions() != (tw, th) {
+            let (w, h) = tile.dimensions();
+            return Err(corrupt(
+                path,
+                format!(
+                    "frames of different sizes: this one is {w}×{h} px but {} is {tw}×{th} px",
+                    first_path.display()
+                ),
+            ));
+        }
+    }
     const GAP: u32 = 2;
     let width = columns as u32 * (tw + GAP) - GAP;
-    let height = rows.len() as u32 * (th + GAP) - GAP;
+    let height = tiles.len() as u32 * (th + GAP) - GAP;
     let mut sheet = RgbImage::from_pixel(width, height, Rgb([24, 24, 24]));
-    for (r, row) in rows.iter().enumerate() {
-        for (c, tile) in row.iter().enumerate() {
-            if tile.dimensions() != (tw, th) {
-                return Err(corrupt(dir, "frames of different sizes".to_owned()));
-            }
+    for (r, row) in tiles.iter().enumerate() {
+        for (c, (_, tile)) in row.iter().enumerate() {
             image::imageops::replace(
                 &mut sheet,
                 tile,
