@@ -365,26 +365,31 @@ fn finish(out_dir: &Path, file: BenchFile) -> Result<BenchSummary, BenchError> {
 
 /// Joins the folders written by `bench --shard i/N` (every i once, same suite and version) into
 /// `out_dir`: the case folders are copied and the tables, report and `bench.json` made anew,
-/// as the unsharded bench writes them.
+/// as the unsharded bench writes them. `out_dir` must not exist or be empty (see
+/// [`merge_with`] for `--force`).
 pub fn merge(shards: &[PathBuf], out_dir: &Path) -> Result<BenchSummary, BenchError> {
+    merge_with(shards, out_dir, false)
+}
+
+/// [`merge`], with `force` letting `out_dir` be a non-empty folder: the merge's files
+/// (`bench.json`, the tables, the report, `cases/`) replace those of the same name there, as
+/// `bench --force` writes over an earlier bench. Everything is checked and built in a hidden
+/// folder beside `out_dir` and moved into place at the end, so on error nothing of the merge is
+/// left.
+pub fn merge_with(
+    shards: &[PathBuf],
+    out_dir: &Path,
+    force: bool,
+) -> Result<BenchSummary, BenchError> {
     if shards.is_empty() {
         return Err(BenchError::Merge("no shard folders given".to_owned()));
     }
-    check_out_dir(out_dir, false, "the bench's files", |reason, path| {
+    check_out_dir(out_dir, force, "the bench's files", |reason, path| {
         BenchError::Output { reason, path }
     })?;
     let mut files = Vec::with_capacity(shards.len());
     for dir in shards {
-        let path = dir.join("bench.json");
-        let text = fs::read_to_string(&path).map_err(|source| DatasetError::Io {
-            action: "read",
-            source,
-            path: path.clone(),
-        })?;
-        let file: BenchFile = serde_json::from_str(&text).map_err(|e| {
-            BenchError::Merge(format!("{}: not a bench.json ({e})", path.display()))
-        })?;
-        files.push((dir.clone(), file));
+        files.push((dir.clone(), load_shard(dir)?));
     }
     let (_, first) = &files[0];
     let mut seen = std::collections::BTreeMap::new();
@@ -440,12 +445,19 @@ pub fn merge(shards: &[PathBuf], out_dir: &Path) -> Result<BenchSummary, BenchEr
             first.suite.cases.len()
         )));
     }
+    // Every case folder a shard's bench.json lists must be there before anything is written.
     for (dir, f) in &files {
         for c in &f.cases {
-            copy_tree(
-                &dir.join("cases").join(&c.id),
-                &out_dir.join("cases").join(&c.id),
-            )?;
+            let case_dir = dir.join("cases").join(&c.id);
+            if !case_dir.is_dir() {
+                return Err(BenchError::Merge(format!(
+                    "shard {}: its bench.json lists case `{}` but the case folder is missing \
+                     (re-run that shard): {}",
+                    dir.display(),
+                    c.id,
+                    case_dir.display()
+                )));
+            }
         }
     }
     let merged = BenchFile {
@@ -453,7 +465,129 @@ pub fn merge(shards: &[PathBuf], out_dir: &Path) -> Result<BenchSummary, BenchEr
         cases,
         ..first.clone()
     };
-    finish(out_dir, merged)
+    let staging = Staging::beside(out_dir)?;
+    let result = (|| {
+        for (dir, f) in &files {
+            for c in &f.cases {
+                copy_tree(
+                    &dir.join("cases").join(&c.id),
+                    &staging.dir.join("cases").join(&c.id),
+                )?;
+            }
+        }
+        let summary = finish(&staging.dir, merged)?;
+        staging.move_into(out_dir)?;
+        Ok(summary)
+    })();
+    if result.is_err() {
+        staging.remove();
+    }
+    result
+}
+
+/// The `bench.json` of the bench shard folder `dir`; a folder without one is named as not a
+/// bench shard (with what it is instead, where that is clear).
+fn load_shard(dir: &Path) -> Result<BenchFile, BenchError> {
+    let path = dir.join("bench.json");
+    if !path.is_file() {
+        let what = if !dir.exists() {
+            "no such folder".to_owned()
+        } else if !dir.is_dir() {
+            "a file, not a folder".to_owned()
+        } else if dir.join(bronchosim::dataset::MANIFEST).is_file() {
+            "no bench.json; it holds a manifest.json: join dataset shards with `bronchosim \
+             merge`"
+                .to_owned()
+        } else {
+            "no bench.json".to_owned()
+        };
+        return Err(BenchError::Merge(format!(
+            "not a bench shard: {} ({what})",
+            dir.display()
+        )));
+    }
+    let text = fs::read_to_string(&path).map_err(|source| DatasetError::Io {
+        action: "read",
+        source,
+        path: path.clone(),
+    })?;
+    serde_json::from_str(&text)
+        .map_err(|e| BenchError::Merge(format!("{}: not a bench.json ({e})", path.display())))
+}
+
+/// A hidden folder beside the output folder that a merge is built in, and the outermost folder
+/// created for the output's parent (removed with it on error, so nothing is left).
+struct Staging {
+    /// The hidden folder.
+    dir: PathBuf,
+    /// The outermost missing ancestor of the output folder's parent, created for it.
+    created: Option<PathBuf>,
+}
+
+impl Staging {
+    /// Creates the hidden folder `.NAME.bench-merge-PID` beside `out_dir`.
+    fn beside(out_dir: &Path) -> Result<Staging, BenchError> {
+        let io = bronchosim::dataset::io_err;
+        let parent = match out_dir.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        let created = parent
+            .ancestors()
+            .take_while(|a| !a.as_os_str().is_empty() && !a.exists())
+            .last()
+            .map(Path::to_path_buf);
+        let name = out_dir
+            .file_name()
+            .map_or_else(|| "bench".to_owned(), |n| n.to_string_lossy().into_owned());
+        let dir = parent.join(format!(".{name}.bench-merge-{}", std::process::id()));
+        let staging = Staging { dir, created };
+        let made = (|| {
+            if staging.dir.exists() {
+                fs::remove_dir_all(&staging.dir).map_err(io("remove", &staging.dir))?;
+            }
+            fs::create_dir_all(&staging.dir).map_err(io("create folder", &staging.dir))
+        })();
+        if let Err(e) = made {
+            staging.remove();
+            return Err(e.into());
+        }
+        Ok(staging)
+    }
+
+    /// Moves the built files into `out_dir`: the whole folder when `out_dir` is missing or
+    /// empty, else entry by entry, each replacing the entry of the same name.
+    fn move_into(&self, out_dir: &Path) -> Result<(), BenchError> {
+        let io = bronchosim::dataset::io_err;
+        let empty = fs::read_dir(out_dir).is_ok_and(|mut r| r.next().is_none());
+        if empty {
+            fs::remove_dir(out_dir).map_err(io("replace empty folder", out_dir))?;
+        }
+        if !out_dir.exists() {
+            fs::rename(&self.dir, out_dir).map_err(io("rename", out_dir))?;
+            return Ok(());
+        }
+        for entry in fs::read_dir(&self.dir).map_err(io("list", &self.dir))? {
+            let entry = entry.map_err(io("list", &self.dir))?;
+            let target = out_dir.join(entry.file_name());
+            if target.is_dir() && !target.is_symlink() {
+                fs::remove_dir_all(&target).map_err(io("replace", &target))?;
+            } else if target.symlink_metadata().is_ok() {
+                fs::remove_file(&target).map_err(io("replace", &target))?;
+            }
+            fs::rename(entry.path(), &target).map_err(io("rename", &target))?;
+        }
+        fs::remove_dir(&self.dir).map_err(io("remove", &self.dir))?;
+        Ok(())
+    }
+
+    /// Removes the hidden folder and the folders created for it.
+    fn remove(&self) {
+        let _ = fs::remove_dir_all(&self.dir);
+        if let Some(created) = &self.created {
+            let _ = fs::remove_dir_all(created);
+        }
+    }
 }
 
 fn copy_tree(from: &Path, to: &Path) -> Result<(), BenchError> {

@@ -5,24 +5,36 @@ use std::path::PathBuf;
 
 use bronchosim::dataset::Shard;
 use bronchosim_scenarios::bench::{
-    BUILTIN, BenchOptions, BenchProgress, BenchSummary, Method, builtin, merge, planned_frames,
-    run_suite,
+    BUILTIN, BenchOptions, BenchProgress, BenchSummary, Method, builtin, merge_with,
+    planned_frames, run_suite,
 };
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::exit::{Classify as _, CliResult};
 
-/// Arguments of `bronchosim bench`.
+/// Arguments of `bronchosim bench`. Three forms, spelt out in the usage line because clap's
+/// generated `[OPTIONS]` would hide that --suite and --out are required.
 #[derive(Args)]
+#[command(
+    override_usage = "bronchosim bench --suite NAME --out DIR [--shard i/N] [--force]\n       \
+                            bronchosim bench --merge SHARD_DIRS... --out DIR [--force]\n       \
+                            bronchosim bench --list"
+)]
 pub struct BenchArgs {
     /// The suite to run: `ci` (short cases for CI, a few minutes) or `paper10` (ten synthetic
-    /// patients, full procedures, all six methods: the paper's Tables 1 and 2).
-    #[arg(long, value_name = "NAME", required_unless_present_any = ["list", "merge"])]
+    /// patients, full procedures, all six methods: the paper's Tables 1 and 2). Required
+    /// unless --list or --merge is given (a merge takes the suite from the shards).
+    #[arg(
+        long,
+        value_name = "NAME",
+        required_unless_present_any = ["list", "merge"],
+        conflicts_with = "merge"
+    )]
     pub suite: Option<String>,
     /// Output folder: bench.json, table.md, table.json, report.html, junit.xml, success.png
     /// and cases/<case>/<method>/ (gt.tum, est.tum, errors.csv, metrics.json) with each case's
-    /// plots.
+    /// plots. Required unless --list is given.
     #[arg(long, value_name = "DIR", required_unless_present = "list")]
     pub out: Option<PathBuf>,
     /// Run only shard i of N (cases i, i+N, i+2N, …; 0-based), e.g. `--shard 0/4`; join the
@@ -32,7 +44,8 @@ pub struct BenchArgs {
     /// Join the folders of `--shard i/N` runs (every i once) into --out instead of running.
     #[arg(long, value_name = "SHARD_DIRS", num_args = 1..)]
     pub merge: Vec<PathBuf>,
-    /// Replace the files of a non-empty output folder.
+    /// Replace the files of a non-empty output folder (with --merge: the merged files replace
+    /// those of the same name, `cases/` as a whole).
     #[arg(long)]
     pub force: bool,
     /// List the built-in suites, their cases and the methods, then exit.
@@ -49,7 +62,7 @@ pub fn run(args: &BenchArgs) -> CliResult {
         return Err(anyhow::anyhow!("--out is required")).bad_input();
     };
     let summary = if !args.merge.is_empty() {
-        match merge(&args.merge, out) {
+        match merge_with(&args.merge, out, args.force) {
             Ok(s) => s,
             Err(e) if e.is_bad_input() => return Err(e).bad_input(),
             Err(e) => return Err(e).failed(),
