@@ -150,6 +150,27 @@ impl GenerateError {
             GenerateError::Image(_) | GenerateError::Dataset(_) => false,
         }
     }
+
+    /// The scenario field (dotted from the top of the file, e.g. `flight.start_mm`) of an
+    /// error found when a patient's flight was planned against its airway, so that the caller
+    /// holding the scenario file can say where it is written.
+    pub fn scenario_field(&self) -> Option<String> {
+        let (GenerateError::Simulate(SimulateError::Flight(e))
+        | GenerateError::Patient {
+            source: SimulateError::Flight(e),
+            ..
+        }) = self
+        else {
+            return None;
+        };
+        e.field().map(|f| {
+            if f == "fps" {
+                "camera.fps".to_owned()
+            } else {
+                format!("flight.{f}")
+            }
+        })
+    }
 }
 
 /// The frames of one patient this shard owns.

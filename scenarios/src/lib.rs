@@ -53,4 +53,5 @@ pub mod track;
 pub use error::{Location, Problem, ScenarioError};
 pub use schema::{
     MAX_FILE_BYTES, MAX_PATIENTS, MAX_SEED, SCHEMA_VERSION, Scenario, ScenarioInfo, from_str, load,
+    locate_field,
 };

@@ -175,6 +175,25 @@ pub fn from_str(text: &str, path_for_messages: &str) -> Result<Scenario, Scenari
     Ok(scenario)
 }
 
+/// Where field `field` (a dotted path such as `flight.start_mm` or `flight.route[2]`) is
+/// written in the scenario text `text`, for errors found after reading, when the scenario meets
+/// its airway (a route name this airway lacks, a start past its trachea). A field left at its
+/// default points at the nearest table that is written (`[flight]`); `None` when the text does
+/// not parse.
+pub fn locate_field(text: &str, path_for_messages: &str, field: &str) -> Option<Location> {
+    let (doc, errors) = DeTable::parse_recoverable(text);
+    if !errors.is_empty() {
+        return None;
+    }
+    let index = SpanIndex::new(&doc);
+    let (line, column) = line_column(text, index.span_of(field, Part::Value).start);
+    Some(Location {
+        file: path_for_messages.to_owned(),
+        line,
+        column,
+    })
+}
+
 /// A file being read: its text, its name for messages and its span index.
 struct Context<'a> {
     text: &'a str,
@@ -546,6 +565,17 @@ duration_s = 4.0
 
     fn parse(text: &str) -> Result<Scenario, ScenarioError> {
         from_str(text, FILE)
+    }
+
+    #[test]
+    fn planning_errors_are_located_in_the_file() {
+        let at = |field: &str| locate_field(BASE, FILE, field).map(|l| (l.line, l.column, l.file));
+        // `route[1]` is `"RMB"` on line 9; `duration_s` starts at column 14 of line 10.
+        assert_eq!(at("flight.route[1]"), Some((9, 21, FILE.to_owned())));
+        assert_eq!(at("flight.duration_s"), Some((10, 14, FILE.to_owned())));
+        // A field left at its default: the `[flight]` header that would hold it (its key).
+        assert_eq!(at("flight.start_mm"), Some((7, 2, FILE.to_owned())));
+        assert_eq!(locate_field("schema = [", FILE, "flight.start_mm"), None);
     }
 
     fn fails(text: &str) -> ScenarioError {

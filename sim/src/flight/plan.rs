@@ -90,6 +90,21 @@ pub enum FlightError {
     },
 }
 
+impl FlightError {
+    /// The field a planning error is about, relative to `[flight]` (`fps` is the camera's), so
+    /// that a caller holding the scenario file can point at its line; `None` for the spec's own
+    /// range checks, which scenario validation reports with their place already.
+    pub fn field(&self) -> Option<&str> {
+        match self {
+            FlightError::Spec(_) => None,
+            FlightError::Invalid { field, .. }
+            | FlightError::UnknownBranch { field, .. }
+            | FlightError::NotBelow { field, .. }
+            | FlightError::NotPassed { field, .. } => Some(field),
+        }
+    }
+}
+
 /// One pose of a flight.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FlightSample {

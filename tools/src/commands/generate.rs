@@ -1,6 +1,6 @@
 //! `bronchosim generate`: a scenario → a training-set folder.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use bronchosim::dataset::Shard;
@@ -48,6 +48,12 @@ pub struct GenerateArgs {
     pub force: bool,
 }
 
+/// The scenario argument as a file path, when it names a file rather than a bundled scenario.
+fn scenario_file(arg: Option<&str>) -> Option<&Path> {
+    let path = Path::new(arg?);
+    path.is_file().then_some(path)
+}
+
 /// Runs `bronchosim generate`.
 pub fn run(args: &GenerateArgs) -> CliResult {
     let (scenario, scenario_dir) = scenario_arg::resolve(args.scenario.as_deref())?;
@@ -90,7 +96,19 @@ pub fn run(args: &GenerateArgs) -> CliResult {
     bar.finish_and_clear();
     let summary = match result {
         Ok(s) => s,
-        Err(e) if e.is_bad_input() => return Err(e).bad_input(),
+        Err(e) if e.is_bad_input() => {
+            // Planning errors meet the airway after the file was read: point at the line too.
+            let at = scenario_file(args.scenario.as_deref()).and_then(|path| {
+                let field = e.scenario_field()?;
+                let text = std::fs::read_to_string(path).ok()?;
+                bronchosim_scenarios::locate_field(&text, &path.display().to_string(), &field)
+            });
+            return match at {
+                // Scenario errors end with their place: `…, line 16, column 12: file.toml`.
+                Some(at) => Err(anyhow::anyhow!("{e}, {at}")).bad_input(),
+                None => Err(e).bad_input(),
+            };
+        }
         Err(e) => return Err(e).failed(),
     };
     if let Some(why) = &summary.fallback {
