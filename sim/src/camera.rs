@@ -99,6 +99,19 @@ pub enum CameraError {
         /// What is allowed.
         allowed: String,
     },
+    /// A field of a camera file is outside what is allowed ([`CameraError::InvalidField`] with
+    /// the file it came from).
+    #[error("invalid camera field `{field}` = {value}: allowed {allowed}: {path}")]
+    InvalidFileField {
+        /// The `camera.json` field.
+        field: &'static str,
+        /// The rejected value, as written.
+        value: String,
+        /// What is allowed.
+        allowed: String,
+        /// The file (or a label for in-memory text).
+        path: String,
+    },
     /// The JSON text does not have the `camera.json` form.
     #[error("camera JSON is malformed ({source}): {path}")]
     Json {
@@ -108,8 +121,10 @@ pub enum CameraError {
         path: String,
     },
     /// The file could not be read or written.
-    #[error("{source}: {path}")]
+    #[error("cannot {action} camera file ({source}): {path}")]
     Io {
+        /// What was being done: `read` or `write`.
+        action: &'static str,
         /// The underlying error.
         source: std::io::Error,
         /// The file.
@@ -256,13 +271,90 @@ impl Camera {
         Ok(())
     }
 
-    /// Parses `camera.json` text and validates it; `path` only names the source in errors.
+    /// Checks the ranges a camera given by a user must keep, beyond what [`Camera::validate`]
+    /// needs for the math: the same for a scenario's `[camera]` section and a `camera.json`
+    /// file, so a file cannot bring in what a scenario refuses. Sides [`Camera::SIDE_PX`],
+    /// focal lengths above 0 up to [`Camera::MAX_FOCAL_PX`], the principal point inside the
+    /// image (−0.5 to side − 0.5), fps above 0 up to [`Camera::MAX_FPS`], `near_mm` above 0 up
+    /// to [`Camera::MAX_NEAR_MM`], `far_mm` above 0 up to [`Camera::MAX_FAR_MM`].
+    pub fn check_limits(&self) -> Result<(), CameraError> {
+        let bad = |field: &'static str, value: String, allowed: String| CameraError::InvalidField {
+            field,
+            value,
+            allowed,
+        };
+        let (lo, hi) = (*Self::SIDE_PX.start(), *Self::SIDE_PX.end());
+        for (field, v) in [("width", self.width), ("height", self.height)] {
+            if !Self::SIDE_PX.contains(&v) {
+                return Err(bad(field, v.to_string(), format!("{lo} to {hi} pixels")));
+            }
+        }
+        // 1e300 written out in full would be 300 digits of noise in the message.
+        let shown = |v: f64| {
+            if v.is_finite() && v.abs() >= 1e9 {
+                format!("{v:e}")
+            } else {
+                v.to_string()
+            }
+        };
+        let positive = |field: &'static str, v: f64, hi: f64| {
+            if v.is_finite() && v > 0.0 && v <= hi {
+                Ok(())
+            } else {
+                Err(bad(field, shown(v), format!("above 0, up to {hi}")))
+            }
+        };
+        positive("fx", self.fx, Self::MAX_FOCAL_PX)?;
+        positive("fy", self.fy, Self::MAX_FOCAL_PX)?;
+        for (field, c, side) in [("cx", self.cx, self.width), ("cy", self.cy, self.height)] {
+            let hi = f64::from(side) - 0.5;
+            if !(c.is_finite() && (-0.5..=hi).contains(&c)) {
+                return Err(bad(
+                    field,
+                    shown(c),
+                    format!("-0.5 to {hi} (inside the image)"),
+                ));
+            }
+        }
+        positive("fps", self.fps, Self::MAX_FPS)?;
+        positive("near_mm", self.near_mm, Self::MAX_NEAR_MM)?;
+        positive("far_mm", self.far_mm, Self::MAX_FAR_MM)?;
+        Ok(())
+    }
+
+    /// Image sides a user's camera may have, pixels ([`Camera::check_limits`]).
+    pub const SIDE_PX: std::ops::RangeInclusive<u32> = 16..=8192;
+    /// Largest focal length, pixels ([`Camera::check_limits`]).
+    pub const MAX_FOCAL_PX: f64 = 100_000.0;
+    /// Largest frame rate, frames per second ([`Camera::check_limits`]).
+    pub const MAX_FPS: f64 = 240.0;
+    /// Largest near clipping distance, mm ([`Camera::check_limits`]).
+    pub const MAX_NEAR_MM: f64 = 100.0;
+    /// Largest far clipping distance, mm ([`Camera::check_limits`]).
+    pub const MAX_FAR_MM: f64 = 10_000.0;
+
+    /// Parses `camera.json` text and checks it ([`Camera::check_limits`], then
+    /// [`Camera::validate`]); `path` names the source in every error.
     pub fn from_json_str(text: &str, path: &str) -> Result<Camera, CameraError> {
         let cam: Camera = serde_json::from_str(text).map_err(|source| CameraError::Json {
             source,
             path: path.to_owned(),
         })?;
-        cam.validate()?;
+        cam.check_limits()
+            .and_then(|()| cam.validate())
+            .map_err(|e| match e {
+                CameraError::InvalidField {
+                    field,
+                    value,
+                    allowed,
+                } => CameraError::InvalidFileField {
+                    field,
+                    value,
+                    allowed,
+                    path: path.to_owned(),
+                },
+                other => other,
+            })?;
         Ok(cam)
     }
 
@@ -272,9 +364,10 @@ impl Camera {
         serde_json::to_string_pretty(self).unwrap_or_default()
     }
 
-    /// Reads and validates a `camera.json` file.
+    /// Reads and checks a `camera.json` file (see [`Camera::from_json_str`]).
     pub fn load(path: &Path) -> Result<Camera, CameraError> {
         let text = std::fs::read_to_string(path).map_err(|source| CameraError::Io {
+            action: "read",
             source,
             path: path.display().to_string(),
         })?;
@@ -284,6 +377,7 @@ impl Camera {
     /// Writes the `camera.json` file.
     pub fn save(&self, path: &Path) -> Result<(), CameraError> {
         std::fs::write(path, self.to_json_string() + "\n").map_err(|source| CameraError::Io {
+            action: "write",
             source,
             path: path.display().to_string(),
         })
@@ -922,13 +1016,29 @@ mod tests {
             ("\"fx\": 30", "\"fx\": -30", "fx"),
             ("\"fps\": 15", "\"fps\": 0", "fps"),
             ("\"near_mm\": 0.5", "\"near_mm\": 0", "near_mm"),
+            // What a scenario's [camera] refuses, a file may not bring in either.
+            ("\"cx\": 31.5", "\"cx\": 1000", "cx"),
+            ("\"fx\": 30", "\"fx\": 1e300", "fx"),
+            ("\"far_mm\": 100", "\"far_mm\": 1e30", "far_mm"),
+            ("\"fps\": 15", "\"fps\": 1e9", "fps"),
+            ("\"width\": 64", "\"width\": 8", "width"),
         ];
         for (from, to, field) in cases {
             let text = fisheye.replace(from, to);
             let err = Camera::from_json_str(&text, "cam.json").expect_err(field);
             let msg = err.to_string();
-            assert!(msg.contains(field), "{msg}");
+            assert!(
+                msg.contains(&format!("`{field}`")) && msg.ends_with(": cam.json"),
+                "{msg}"
+            );
         }
+        let missing = Path::new("/nonexistent/camera.json");
+        let msg = Camera::load(missing).expect_err("missing").to_string();
+        assert!(
+            msg.starts_with("cannot read camera file (")
+                && msg.ends_with("/nonexistent/camera.json"),
+            "{msg}"
+        );
         let err = Camera::from_json_str(&fisheye.replace("fisheye", "pinhole"), "cam.json")
             .expect_err("unknown model");
         assert!(err.to_string().contains("cam.json"), "{err}");

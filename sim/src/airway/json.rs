@@ -24,7 +24,7 @@ use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
 use super::{AirwayError, validate};
-use crate::anatomy::{AirwayTree, Branch, BranchId, Lobe, TreeParams};
+use crate::anatomy::{AirwayTree, AnatomyError, Branch, BranchId, Lobe, TreeParams};
 
 /// The file's name inside an airway folder.
 pub const FILE_NAME: &str = "airway.json";
@@ -195,6 +195,24 @@ pub fn decode(bytes: &[u8], path: &Path) -> Result<AirwayTree, AirwayError> {
             .collect(),
     };
     validate::tree(&tree).map_err(|issue| issue.into_file_error(path))?;
+    // The same ranges `grow` and the scenario's `[airway]` use: a file is no excuse for
+    // parameters no tree could have been grown with.
+    tree.params.validate().map_err(|e| match e {
+        AnatomyError::InvalidParam {
+            field,
+            value,
+            allowed,
+        } => AirwayError::InvalidField {
+            field: format!("params.{field}"),
+            reason: format!("is {value}; allowed {allowed}"),
+            path: path.to_path_buf(),
+        },
+        other => AirwayError::InvalidField {
+            field: "params".to_owned(),
+            reason: other.to_string(),
+            path: path.to_path_buf(),
+        },
+    })?;
     Ok(tree)
 }
 
@@ -364,6 +382,10 @@ mod tests {
                 "\"radii_mm\":[4.5,0.0]",
                 "branches[3].radii_mm[1]",
             ),
+            // A second "RMB" would make routes and landmarks ambiguous.
+            ("\"name\":\"LUL\"", "\"name\":\"RMB\"", "branches[3].name"),
+            // Parameters no tree can be grown with.
+            ("\"scale\": 1.0", "\"scale\": 99", "params.scale"),
         ];
         for (from, to, field) in cases {
             assert!(text.contains(from), "fixture text lacks {from}");
@@ -378,6 +400,15 @@ mod tests {
                 other => panic!("{to}: expected InvalidField, got {other:?}"),
             }
         }
+        let duplicate = text.replacen("\"name\":\"LUL\"", "\"name\":\"RMB\"", 1);
+        let msg = decode_str(&duplicate).expect_err("duplicate").to_string();
+        assert!(
+            msg.contains("\"RMB\", the name of branch 1 too") && msg.contains("branch 3"),
+            "{msg}"
+        );
+        let scale = text.replacen("\"scale\": 1.0", "\"scale\": 99", 1);
+        let msg = decode_str(&scale).expect_err("scale").to_string();
+        assert!(msg.contains("is 99; allowed 0.6 to 1.3"), "{msg}");
     }
 
     #[test]

@@ -66,6 +66,16 @@ pub const BRANCH_TOLERANCE: f32 = 0.25;
 /// Why an airway could not be built, saved or loaded.
 #[derive(Debug, thiserror::Error)]
 pub enum AirwayError {
+    /// The path given to [`Airway::load`] is a file, not a folder.
+    #[error(
+        "must be an airway folder (airway.json + airway.ply, as `bronchosim grow --out DIR` \
+         writes it), but this is a file: {}",
+        path.display()
+    )]
+    NotAFolder {
+        /// The path that was given.
+        path: PathBuf,
+    },
     /// A file that [`Airway::load`] needs does not exist.
     #[error("missing airway file (write the folder with `bronchosim grow --out DIR`): {}", path.display())]
     Missing {
@@ -299,11 +309,21 @@ impl Airway {
     }
 
     /// Writes `airway.json`, `airway.ply` and `airway.glb` into `dir` (created if missing).
+    /// An airway without mesh triangles is refused, since [`Airway::load`] would refuse the
+    /// folder.
     ///
     /// Each file is encoded in memory, written beside its final name and renamed into place, so
     /// a failure leaves no half-written file under a final name. The same airway always gives
     /// byte-identical files.
     pub fn save(&self, dir: &Path) -> Result<(), AirwayError> {
+        if self.mesh.triangle_count() == 0 {
+            return Err(AirwayError::Invalid {
+                field: "mesh.triangles".to_owned(),
+                reason: "an airway folder needs a lumen mesh with at least one triangle (a \
+                         centerline-only airway cannot be saved)"
+                    .to_owned(),
+            });
+        }
         let files = [
             (json::FILE_NAME, json::encode(&self.tree)),
             (ply::FILE_NAME, ply::encode(&self.mesh)),
@@ -349,11 +369,31 @@ impl Airway {
     /// Reads a folder written by [`Airway::save`]: the tree from `airway.json` and the mesh from
     /// `airway.ply` (the glb is for viewers and is not read). The result equals the saved
     /// airway exactly. Errors name the file and the field.
+    ///
+    /// Unlike [`Airway::new`], a folder must hold a lumen mesh with at least one triangle:
+    /// every reader of a folder (render, generate, run, track) needs the wall, and a face-less
+    /// `airway.ply` is a broken export, better refused here, naming the file, than met later as
+    /// an empty scene.
     pub fn load(dir: &Path) -> Result<Self, AirwayError> {
+        if dir.is_file() {
+            return Err(AirwayError::NotAFolder {
+                path: dir.to_path_buf(),
+            });
+        }
         let json_path = dir.join(json::FILE_NAME);
         let ply_path = dir.join(ply::FILE_NAME);
         let tree = json::decode(&read_file(&json_path)?, &json_path)?;
         let mesh = ply::decode(&read_file(&ply_path)?, &ply_path)?;
+        if mesh.triangle_count() == 0 {
+            return Err(AirwayError::Ply {
+                detail: format!(
+                    "element face 0: the lumen mesh has no triangles ({} vertices); allowed: \
+                     at least one triangle",
+                    mesh.vertex_count()
+                ),
+                path: ply_path,
+            });
+        }
         validate::mesh(&mesh, tree.branches.len())
             .map_err(|issue| issue.into_file_error(&ply_path))?;
         Self::new(tree, mesh)

@@ -243,10 +243,13 @@ fn distance_to_centerline_matches_the_nearest_hit() {
 #[test]
 fn save_load_round_trip_is_exact() {
     let dir = tempfile::tempdir().expect("temp dir");
-    for airway in [
-        small_airway(),
-        Airway::new(random_tree(9, 60), TriMesh::default()).expect("valid"),
-    ] {
+    // A centerline-only airway is valid in memory but not as a folder.
+    let no_mesh = Airway::new(random_tree(9, 60), TriMesh::default()).expect("valid");
+    let err = no_mesh.save(dir.path()).expect_err("no triangles");
+    assert!(err.to_string().contains("at least one triangle"), "{err}");
+    assert!(!dir.path().join("airway.json").exists());
+    {
+        let airway = small_airway();
         airway.save(dir.path()).expect("save");
         let back = Airway::load(dir.path()).expect("load");
         assert_eq!(back.tree(), airway.tree());
@@ -311,6 +314,33 @@ fn save_into_a_file_path_fails_naming_it() {
     assert!(
         err.to_string().ends_with(&file.display().to_string()),
         "{err}"
+    );
+}
+
+#[test]
+fn load_refuses_a_file_for_the_folder_and_a_ply_without_faces() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    small_airway().save(dir.path()).expect("save");
+    let file = dir.path().join("airway.json");
+    let err = Airway::load(&file).expect_err("a file");
+    assert!(matches!(&err, AirwayError::NotAFolder { .. }), "{err}");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("must be an airway folder") && msg.ends_with(&file.display().to_string()),
+        "{msg}"
+    );
+    // The same vertices with `element face 0`.
+    let mut mesh = small_airway().mesh().clone();
+    mesh.triangles.clear();
+    let ply = dir.path().join(ply::FILE_NAME);
+    std::fs::write(&ply, ply::encode(&mesh)).expect("write");
+    let err = Airway::load(dir.path()).expect_err("no faces");
+    let msg = err.to_string();
+    assert!(
+        matches!(&err, AirwayError::Ply { .. })
+            && msg.contains("element face 0")
+            && msg.ends_with(&ply.display().to_string()),
+        "{msg}"
     );
 }
 

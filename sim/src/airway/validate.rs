@@ -157,6 +157,23 @@ pub(crate) fn tree(tree: &AirwayTree) -> Result<(), Issue> {
             }
         }
     }
+    // Routes, landmarks and landmark models name branches, so a name must pick one branch.
+    let mut seen: std::collections::HashMap<&str, usize> = std::collections::HashMap::new();
+    for (i, b) in tree.branches.iter().enumerate() {
+        let Some(name) = b.name.as_deref() else {
+            continue;
+        };
+        if let Some(&first) = seen.get(name) {
+            return Err(Issue::new(
+                format!("branches[{i}].name"),
+                format!(
+                    "is {name:?}, the name of branch {first} too; branch names must be unique \
+                     (routes and landmarks name branches), so rename or unname branch {i}"
+                ),
+            ));
+        }
+        seen.insert(name, i);
+    }
     // Structure is sound now, so the children's orders can be looked up directly.
     for (i, b) in tree.branches.iter().enumerate() {
         let expected = b
