@@ -162,7 +162,8 @@ pub enum CueError {
         /// What is wrong, and what was expected.
         reason: String,
     },
-    /// The model behind the source failed or produced unusable output (NaN, wrong shape).
+    /// The model behind the source failed or produced unusable output (wrong shape, a score
+    /// out of range).
     #[error("cue source `{source_name}` failed: {reason}")]
     Model {
         /// The source's name.
@@ -170,6 +171,33 @@ pub enum CueError {
         /// What went wrong.
         reason: String,
     },
+    /// The model's output held NaN or infinite values. Kept apart from [`CueError::Model`]
+    /// because a model that does this on every frame is broken rather than unlucky, and the
+    /// callers refuse it as bad input (scenarios/README.md, "ONNX cues").
+    #[error("cue source `{source_name}` failed: {reason}")]
+    NonFinite {
+        /// The source's name.
+        source_name: String,
+        /// How many values, where the first is, and the model file.
+        reason: String,
+    },
+}
+
+impl CueError {
+    /// The name of the source that failed.
+    pub fn source_name(&self) -> &str {
+        match self {
+            CueError::NeedsTruth { source_name }
+            | CueError::BadInput { source_name, .. }
+            | CueError::Model { source_name, .. }
+            | CueError::NonFinite { source_name, .. } => source_name,
+        }
+    }
+
+    /// Whether the model output non-finite values ([`CueError::NonFinite`]).
+    pub fn is_non_finite(&self) -> bool {
+        matches!(self, CueError::NonFinite { .. })
+    }
 }
 
 /// A source of per-frame cues. Called once per frame, in frame order; a source may keep state

@@ -14,7 +14,7 @@
 //! The output is resized back to the frame (bilinear, pixel centres aligned) and reported as
 //! [`DepthKind::Relative`] (`output = "depth"`) or [`DepthKind::Disparity`]
 //! (`output = "disparity"`). Every value must be finite: a NaN or infinity fails the frame
-//! with [`CueError::Model`].
+//! with [`CueError::NonFinite`].
 //!
 //! **Landmarks** ([`OnnxLandmarkCue`], settings [`OnnxLandmarkParams`]): exactly one input,
 //! f32, either a clip of rank 5, `[1, T, 3, H, W]` (`clip_layout = "ntchw"`) or
@@ -25,8 +25,8 @@
 //! `(visibility, u, v)` of branch `names[i]`, visibility in [0, 1] (apply the sigmoid in the
 //! graph), `u`, `v` normalised to [0, 1] of the frame's width and height (0 is the left or
 //! top edge of the image, 1 the right or bottom edge), so frame pixel `u·W − 0.5`. Rows below
-//! `min_score` are not reported; a non-finite value or a visibility outside [0, 1] fails the
-//! frame with [`CueError::Model`].
+//! `min_score` are not reported; a non-finite value fails the frame with
+//! [`CueError::NonFinite`], a visibility outside [0, 1] with [`CueError::Model`].
 //!
 //! **Frames**: 8-bit sRGB ([`RgbFrame`]), any size, the same size for the whole video (the
 //! first frame fixes it); each is resized to the input size, divided by 255 and normalised
@@ -35,7 +35,9 @@
 //! Load-time problems (a missing file, not an ONNX file, a wrong input rank, type or size, a
 //! wrong output shape or type, a bad sidecar) are an [`OnnxError`] that names the file and
 //! what is allowed; run-time problems (a frame of the wrong size, NaN outputs) are a
-//! [`CueError`] for that frame only, so tracking goes on.
+//! [`CueError`] for that frame only, so tracking goes on. A model whose output is non-finite on
+//! *every* frame of a job is broken, and the jobs (`bronchosim run`, `bronchosim track`) refuse
+//! it; that rule lives with them, since only they know when the video ends.
 //!
 //! ```no_run
 //! use bronchosim_tracker::cues::onnx::{OnnxDepthCue, OnnxDepthParams};
@@ -483,6 +485,10 @@ impl OnnxDepthCue {
             source_name: DEPTH_SOURCE_NAME.to_owned(),
             reason: format!("{reason}: {}", self.model.path.display()),
         };
+        let non_finite_err = |reason: String| CueError::NonFinite {
+            source_name: DEPTH_SOURCE_NAME.to_owned(),
+            reason: format!("{reason}: {}", self.model.path.display()),
+        };
         let (h, w) = match shape.as_slice() {
             [1, 1, h, w] | [1, h, w] | [h, w] => (*h, *w),
             other => {
@@ -497,7 +503,7 @@ impl OnnxDepthCue {
             )));
         }
         if let Some((count, first)) = non_finite(&values) {
-            return Err(model_err(format!(
+            return Err(non_finite_err(format!(
                 "{count} of {} output values are not finite (the first at row {}, column {}, \
                  is {}); allowed: finite values only",
                 values.len(),
@@ -733,6 +739,10 @@ impl CueSource for OnnxLandmarkCue {
             source_name: LANDMARK_SOURCE_NAME.to_owned(),
             reason: format!("{reason}: {}", self.model.path.display()),
         };
+        let non_finite_err = |reason: String| CueError::NonFinite {
+            source_name: LANDMARK_SOURCE_NAME.to_owned(),
+            reason: format!("{reason}: {}", self.model.path.display()),
+        };
         let n = self.names.len();
         match shape.as_slice() {
             [1, rows, 3] | [rows, 3] if *rows == n => {}
@@ -743,7 +753,7 @@ impl CueSource for OnnxLandmarkCue {
             }
         }
         if let Some((count, first)) = non_finite(&values) {
-            return Err(model_err(format!(
+            return Err(non_finite_err(format!(
                 "{count} of {} output values are not finite (the first in row {}, `{}`); \
                  allowed: finite values only",
                 values.len(),

@@ -348,7 +348,7 @@ fn combined_source_takes_depth_from_one_and_landmarks_from_the_other() {
     let mut both = CombinedCues::new(Box::new(nan), Box::new(landmarks));
     assert!(matches!(
         both.cues(&input(15, &views)),
-        Err(CueError::Model { .. })
+        Err(CueError::NonFinite { .. })
     ));
 }
 
@@ -470,7 +470,8 @@ fn nan_outputs_fail_the_frame_and_tracking_can_go_on() {
     for index in 0..2 {
         let err = cue.cues(&input(index, &views)).expect_err("NaN");
         let msg = err.to_string();
-        assert!(matches!(err, CueError::Model { .. }), "{msg}");
+        assert!(matches!(err, CueError::NonFinite { .. }), "{msg}");
+        assert!(err.is_non_finite() && err.source_name() == "onnx-depth");
         assert!(
             msg.contains("64 of 64 output values are not finite"),
             "{msg}"
@@ -490,7 +491,8 @@ fn nan_outputs_fail_the_frame_and_tracking_can_go_on() {
     .expect("a single-frame model loads");
     assert_eq!(cue.clip_len(), 1);
     let err = cue.cues(&input(0, &views)).expect_err("NaN");
-    assert!(matches!(err, CueError::Model { .. }), "{err}");
+    assert!(matches!(err, CueError::NonFinite { .. }), "{err}");
+    assert_eq!(err.source_name(), "onnx-landmarks");
     assert!(err.to_string().contains("`RMB`"), "{err}");
 }
 
