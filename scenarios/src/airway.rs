@@ -7,7 +7,7 @@ use bronchosim::anatomy::{AnatomyError, TreeParams};
 use serde::de::{Error as _, Unexpected};
 use serde::{Deserialize, Deserializer, Serialize};
 
-use crate::error::Problem;
+use crate::error::{Location, Problem, ScenarioError};
 
 /// The keys of `[airway]` that are not tree parameters.
 const OWN_KEYS: [&str; 2] = ["preset", "path"];
@@ -130,14 +130,17 @@ impl AirwaySpec {
                     allowed: allowed.join(", "),
                 });
             }
-            // One override at a time, so a type error names its key.
+            // One override at a time, so a type error names its key (and its range).
             let mut single = base_table.clone();
             single.insert(key.clone(), value.clone());
             single
                 .try_into::<TreeParams>()
                 .map_err(|e| Problem::WrongType {
                     field: format!("airway.{key}"),
-                    message: e.message().trim().to_owned(),
+                    message: match allowed_range(&base_table, key) {
+                        Some(allowed) => format!("{}; allowed {allowed}", e.message().trim()),
+                        None => e.message().trim().to_owned(),
+                    },
                 })?;
         }
         let mut merged = base_table;
@@ -165,6 +168,138 @@ impl AirwaySpec {
             },
         })?;
         Ok(AirwaySource::Grow(params))
+    }
+}
+
+/// Checks that the airway folder `[airway] path` names (relative to `scenario_dir`) loads, for
+/// `bronchosim scenarios check`: a run would fail on it only after its setup. Nothing to check
+/// for a grown airway.
+pub fn check_folder(spec: &AirwaySpec, scenario_dir: &std::path::Path) -> Result<(), Problem> {
+    let AirwaySource::Folder(path) = spec.resolve()? else {
+        return Ok(());
+    };
+    let dir = if path.is_absolute() {
+        path.clone()
+    } else {
+        scenario_dir.join(&path)
+    };
+    bronchosim::airway::Airway::load(&dir)
+        .map(|_| ())
+        .map_err(|e| Problem::OutOfRange {
+            field: "airway.path".to_owned(),
+            value: format!("{:?}", path.display().to_string()),
+            allowed: format!("an airway folder that loads, and this one does not: {e}"),
+        })
+}
+
+/// The range [`TreeParams::validate`] allows for `key`, found by asking it about a value no
+/// range holds (NaN for a float, 0 or `u32::MAX` for a count), so that a type error can say
+/// what is allowed without a second copy of the ranges.
+fn allowed_range(base: &toml::Table, key: &str) -> Option<String> {
+    let probes = [
+        toml::Value::Float(f64::NAN),
+        toml::Value::Integer(0),
+        toml::Value::Integer(i64::from(u32::MAX)),
+    ];
+    probes.into_iter().find_map(|probe| {
+        let mut table = base.clone();
+        table.insert(key.to_owned(), probe);
+        let params = table.try_into::<TreeParams>().ok()?;
+        match params.validate() {
+            Err(AnatomyError::InvalidParam { field, allowed, .. }) if field == key => Some(allowed),
+            _ => None,
+        }
+    })
+}
+
+/// `problem` about a field of `[airway]`, renamed to the bare key it has in a file of tree
+/// parameters alone (`airway.scale` → `scale`).
+fn without_section(problem: Problem) -> Problem {
+    let strip = |field: String| {
+        field
+            .strip_prefix("airway.")
+            .map_or_else(|| field.clone(), str::to_owned)
+    };
+    match problem {
+        Problem::UnknownKey { field, allowed } => Problem::UnknownKey {
+            field: strip(field),
+            allowed,
+        },
+        Problem::MissingKey { field, hint } => Problem::MissingKey {
+            field: strip(field),
+            hint,
+        },
+        Problem::WrongType { field, message } => Problem::WrongType {
+            field: strip(field),
+            message,
+        },
+        Problem::OutOfRange {
+            field,
+            value,
+            allowed,
+        } => Problem::OutOfRange {
+            field: strip(field),
+            value,
+            allowed,
+        },
+        Problem::Conflict {
+            field,
+            other,
+            reason,
+        } => Problem::Conflict {
+            field: strip(field),
+            other: strip(other),
+            reason,
+        },
+        Problem::UnsafePath {
+            field,
+            value,
+            reason,
+        } => Problem::UnsafePath {
+            field: strip(field),
+            value,
+            reason,
+        },
+    }
+}
+
+/// Reads a file of tree parameters (`bronchosim grow --params`): [`TreeParams`] fields at the
+/// top level, each replacing the value of `preset`, checked as `[airway]` overrides are. `path`
+/// names the file in errors, which give the key, its line and column, and what is allowed.
+pub fn params_file(preset: &str, text: &str, path: &str) -> Result<TreeParams, ScenarioError> {
+    let at = |pos: usize| {
+        let (line, column) = crate::spans::line_column(text, pos);
+        Location {
+            file: path.to_owned(),
+            line,
+            column,
+        }
+    };
+    let table: BTreeMap<String, toml::Spanned<toml::Value>> =
+        toml::from_str(text).map_err(|e| ScenarioError::Syntax {
+            message: e.message().trim().to_owned(),
+            field: String::new(),
+            at: at(e.span().map_or(0, |s| s.start)),
+        })?;
+    let spec = AirwaySpec {
+        preset: Some(preset.to_owned()),
+        path: None,
+        overrides: table
+            .iter()
+            .map(|(k, v)| (k.clone(), v.get_ref().clone()))
+            .collect(),
+    };
+    match spec.resolve() {
+        Ok(AirwaySource::Grow(params)) => Ok(params),
+        Ok(AirwaySource::Folder(_)) => unreachable!("no `path` was given"),
+        Err(problem) => {
+            let problem = without_section(problem);
+            let pos = table.get(problem.field()).map_or(0, |v| v.span().start);
+            Err(ScenarioError::Field {
+                problem,
+                at: at(pos),
+            })
+        }
     }
 }
 
@@ -218,6 +353,29 @@ mod tests {
         let err = spec(Some("giant"), &[]).resolve().expect_err("preset");
         assert!(matches!(&err, Problem::OutOfRange { field, allowed, .. }
             if field == "airway.preset" && allowed.contains("small")));
+    }
+
+    #[test]
+    fn a_params_file_names_key_line_column_and_range() {
+        let text = "min_diameter_mm = 3.0\nscale = \"big\"\n";
+        let err = params_file("adult", text, "p.toml").expect_err("type");
+        let msg = err.to_string();
+        assert_eq!(err.field(), Some("scale"), "{msg}");
+        assert!(
+            msg.contains("expected f32; allowed 0.6 to 1.3, at line 2, column 9: p.toml"),
+            "{msg}"
+        );
+        let err = params_file("adult", "host_points = 1.5\n", "p.toml").expect_err("type");
+        assert!(err.to_string().contains("allowed 2000 to 200000"), "{err}");
+        let err = params_file("adult", "\n\nscale = 9.0\n", "p.toml").expect_err("range");
+        assert!(
+            err.to_string().contains("line 3, column 9: p.toml"),
+            "{err}"
+        );
+        let err = params_file("adult", "scale = \n", "p.toml").expect_err("syntax");
+        assert!(err.to_string().contains("line 1"), "{err}");
+        let params = params_file("small", "curvature = 0.05\n", "p.toml").expect("valid");
+        assert_eq!((params.scale, params.curvature), (0.8, 0.05));
     }
 
     #[test]

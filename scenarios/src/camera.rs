@@ -1,7 +1,9 @@
 //! The `[camera]` section: a named lens preset or explicit intrinsics, resolution, fps, range.
 //!
 //! It resolves to the simulator's [`Camera`] (the `camera.json` form), checked by
-//! [`Camera::validate`] as well as by the ranges documented in `scenarios/README.md`.
+//! [`Camera::check_limits`] (the ranges documented in `scenarios/README.md`, which a
+//! `camera.json` given to `render --camera` or `track --camera` must keep too) and by
+//! [`Camera::validate`].
 
 use bronchosim::camera::{Camera, CameraError, CameraModel};
 use serde::{Deserialize, Serialize};
@@ -12,8 +14,6 @@ use crate::error::Problem;
 const PRESETS: &str = "bronchoscope";
 /// The default resolution, the simulator's default camera (the bronchoscope preset at 256×256).
 const DEFAULT_SIZE_PX: u32 = 256;
-/// Smallest and largest image side, pixels.
-const SIDE_PX: (u32, u32) = (16, 8192);
 
 /// The `[camera]` section as written. Either `preset` (default `bronchoscope`) or explicit
 /// intrinsics (`model`, `fx`, `fy`, `cx`, `cy`, `distortion` with the `width` and `height` they
@@ -67,15 +67,6 @@ fn out_of_range(field: &str, value: impl ToString, allowed: impl Into<String>) -
     }
 }
 
-/// `0 < v <= hi`, and finite.
-fn positive(field: &str, v: f64, hi: f64) -> Result<(), Problem> {
-    if v.is_finite() && v > 0.0 && v <= hi {
-        Ok(())
-    } else {
-        Err(out_of_range(field, v, format!("above 0, up to {hi}")))
-    }
-}
-
 impl CameraSpec {
     /// Whether nothing is set (the bronchoscope preset at 256×256), so that writing can leave
     /// the section out.
@@ -111,12 +102,18 @@ impl CameraSpec {
             }
         };
         if let Some((w, h)) = size {
+            // Checked before scaling, which needs a size; the same range as
+            // `Camera::check_limits`.
             for (field, v) in [("width", w), ("height", h)] {
-                if !(SIDE_PX.0..=SIDE_PX.1).contains(&v) {
+                if !Camera::SIDE_PX.contains(&v) {
                     return Err(out_of_range(
                         field,
                         v,
-                        format!("{} to {} pixels", SIDE_PX.0, SIDE_PX.1),
+                        format!(
+                            "{} to {} pixels",
+                            Camera::SIDE_PX.start(),
+                            Camera::SIDE_PX.end()
+                        ),
                     ));
                 }
             }
@@ -132,17 +129,18 @@ impl CameraSpec {
             scale(&Camera::bronchoscope_480(), w, h, "camera")?
         };
         if let Some(fps) = self.fps {
-            positive("fps", fps, 240.0)?;
             camera.fps = fps;
         }
         if let Some(near_mm) = self.near_mm {
-            positive("near_mm", near_mm, 100.0)?;
             camera.near_mm = near_mm;
         }
         if let Some(far_mm) = self.far_mm {
-            positive("far_mm", far_mm, 10_000.0)?;
             camera.far_mm = far_mm;
         }
+        // The ranges are the simulator's, shared with `camera.json` files.
+        camera
+            .check_limits()
+            .map_err(|e| camera_problem("camera", e))?;
         if camera.far_mm <= camera.near_mm {
             let field = if self.far_mm.is_some() {
                 "far_mm"
@@ -191,18 +189,6 @@ impl CameraSpec {
             .clone()
             .ok_or_else(|| missing("distortion"))?;
         let (width, height) = size.ok_or_else(|| missing("width"))?;
-        positive("fx", fx, 100_000.0)?;
-        positive("fy", fy, 100_000.0)?;
-        for (field, c, side) in [("cx", cx, width), ("cy", cy, height)] {
-            let hi = f64::from(side) - 0.5;
-            if !(c.is_finite() && (-0.5..=hi).contains(&c)) {
-                return Err(out_of_range(
-                    field,
-                    c,
-                    format!("-0.5 to {hi} (inside the image)"),
-                ));
-            }
-        }
         if distortion.len() != model.distortion_len() || distortion.iter().any(|k| !k.is_finite()) {
             let allowed = match model {
                 CameraModel::Opencv => "5 finite numbers [k1, k2, p1, p2, k3] for model opencv",
@@ -228,7 +214,10 @@ impl CameraSpec {
             near_mm: preset.near_mm,
             far_mm: preset.far_mm,
         };
-        camera.validate().map_err(|e| camera_problem("camera", e))?;
+        camera
+            .check_limits()
+            .and_then(|()| camera.validate())
+            .map_err(|e| camera_problem("camera", e))?;
         Ok(camera)
     }
 }

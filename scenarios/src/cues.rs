@@ -75,6 +75,17 @@ pub fn default_depth_output(model: &Path) -> DepthOutput {
         .unwrap_or(DepthOutput::Disparity)
 }
 
+/// The scenario field that names the model behind the cue source called `source_name`
+/// (`onnx-depth` → `cues.onnx_depth.model`), for messages about a model that misbehaves while
+/// running; `None` for a source without a model file.
+pub fn model_field(source_name: &str) -> Option<&'static str> {
+    match source_name {
+        "onnx-depth" => Some("cues.onnx_depth.model"),
+        "onnx-landmarks" => Some("cues.onnx_landmarks.model"),
+        _ => None,
+    }
+}
+
 /// The `[cues]` section: perturbed-truth cue models, and optionally ONNX networks in their
 /// place (see the module docs).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -180,11 +191,39 @@ fn check_bundled(field: &str, path: &Path, names: bool) -> Result<(), Problem> {
     bundled(field, path, names).map(|_| ())
 }
 
+/// Checks that the model and names files of the ONNX tables exist (relative to
+/// `scenario_dir`; `bundled:` names always do), for `bronchosim scenarios check`: a run would
+/// find a missing one only after building its airway.
+pub fn check_files(spec: &CueSpec, scenario_dir: &Path) -> Result<(), Problem> {
+    let mut files: Vec<(&str, &Path, bool)> = Vec::new();
+    if let Some(d) = &spec.onnx_depth {
+        files.push(("cues.onnx_depth.model", &d.model, false));
+    }
+    if let Some(l) = &spec.onnx_landmarks {
+        files.push(("cues.onnx_landmarks.model", &l.model, false));
+        files.push(("cues.onnx_landmarks.names", &l.names, true));
+    }
+    for (field, path, names) in files {
+        if bundled(field, path, names)?.is_some() {
+            continue;
+        }
+        let resolved = resolve(path, scenario_dir);
+        if !resolved.is_file() {
+            return Err(Problem::OutOfRange {
+                field: field.to_owned(),
+                value: format!("{:?}", path.display().to_string()),
+                allowed: format!(
+                    "an existing file (relative to the scenario file's folder) or a `bundled:` \
+                     name; there is no file at {}",
+                    resolved.display()
+                ),
+            });
+        }
+    }
+    Ok(())
+}
+
 /// `path` as written in the scenario, relative to `scenario_dir` unless absolute.
-#[cfg_attr(
-    not(feature = "onnx"),
-    expect(dead_code, reason = "only the ONNX loaders resolve model paths")
-)]
 fn resolve(path: &Path, scenario_dir: &Path) -> PathBuf {
     if path.is_absolute() {
         path.to_path_buf()

@@ -17,7 +17,7 @@ use std::time::Instant;
 use bronchosim::artifacts::DegradedThresholds;
 use bronchosim::dataset::{DatasetError, write_atomic};
 use bronchosim::pose::{StampedPose, to_tum};
-use bronchosim_tracker::cues::{CueInput, CueQuality, CueQualitySummary, CueTruth, Cues};
+use bronchosim_tracker::cues::{CueError, CueInput, CueQuality, CueQualitySummary, CueTruth, Cues};
 use bronchosim_tracker::metrics::{FrameError, FrameFlags, RunMetrics, frame_errors};
 use bronchosim_tracker::{Tracker, TrackerMap, TrackerParams};
 use rayon::prelude::*;
@@ -81,6 +81,30 @@ pub enum RunError {
     /// The tracker or the cue source could not be set up.
     #[error("tracker: {0}")]
     Tracker(String),
+    /// A method's tracker settings are not allowed (all three cost terms off, say).
+    #[error("method {method}: {message}")]
+    Params {
+        /// The method's name (`run` for a single run).
+        method: String,
+        /// The parameter check's message.
+        message: String,
+    },
+    /// An ONNX model output non-finite values on every frame of the flight: it is broken (a
+    /// bad export, the wrong input normalisation), not unlucky, and no figure of the run would
+    /// mean anything.
+    #[error(
+        "`{field}`: the model output NaN or infinite values on all {frames} frames, so it is \
+         broken (check the export and its input size and normalisation); allowed: a model \
+         whose output is finite on at least one frame. Frame 0: {first}"
+    )]
+    BrokenModel {
+        /// The scenario field naming the model (`cues.onnx_depth.model`).
+        field: String,
+        /// Frames in the flight.
+        frames: usize,
+        /// The first frame's error, ending with the model file.
+        first: String,
+    },
     /// Metrics could not be computed.
     #[error("metrics: {0}")]
     Metrics(String),
@@ -93,7 +117,10 @@ impl RunError {
     /// Whether the error is the user's input: exit code 2.
     pub fn is_bad_input(&self) -> bool {
         match self {
-            RunError::Scenario(_) | RunError::Output { .. } => true,
+            RunError::Scenario(_)
+            | RunError::Output { .. }
+            | RunError::Params { .. }
+            | RunError::BrokenModel { .. } => true,
             RunError::Simulate(e) => e.is_bad_input(),
             _ => false,
         }
@@ -179,8 +206,14 @@ pub struct RunReport {
     pub filtered: Option<TrajectoryFigures>,
     /// Degraded frames.
     pub degraded_frames: usize,
-    /// Frames the tracker marked failed (no usable cues, or the cost above τ).
+    /// Frames the tracker marked failed (no usable cues, or the cost above τ). They hold the
+    /// previous estimate and are counted in ATE and SR like every other frame.
     pub failed_frames: usize,
+    /// Frames whose cue source returned an error (NaN from a model, say); counted in
+    /// `failed_frames` too.
+    pub cue_errors: usize,
+    /// The first cue error, `frame N: message` (`null` when there was none).
+    pub first_cue_error: Option<String>,
     /// Re-initialisations.
     pub reinit_count: usize,
     /// Frames at which it re-initialised.
@@ -283,8 +316,52 @@ pub struct FlownCase {
     pub tracks: Vec<(MethodSpec, Vec<TrackedFrame>)>,
     /// Cue calibration over the flight.
     pub cue_quality: CueQualitySummary,
+    /// Frames whose cue source failed, and the first failure.
+    pub cue_errors: CueErrors,
     /// The airway's centerlines (world mm), for plots.
     pub centerlines_mm: Vec<Vec<[f64; 3]>>,
+}
+
+/// The cue source's failures over a flight: every method got the same cues, so they are the
+/// flight's, not a method's.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct CueErrors {
+    /// Frames whose cues could not be made.
+    pub frames: usize,
+    /// Of those, frames where a model output NaN or infinite values.
+    pub non_finite: usize,
+    /// The first failure: its frame, the source's name and the message.
+    pub first: Option<(usize, String, String)>,
+}
+
+impl CueErrors {
+    /// Counts one frame's failure.
+    fn add(&mut self, index: usize, e: &CueError) {
+        self.frames += 1;
+        self.non_finite += usize::from(e.is_non_finite());
+        if self.first.is_none() {
+            self.first = Some((index, e.source_name().to_owned(), e.to_string()));
+        }
+    }
+
+    /// The rule of scenarios/README.md ("ONNX cues"): a model whose output is non-finite on
+    /// every one of the flight's `frames` is broken, and the run is refused; occasional NaN
+    /// frames are failed frames and the run goes on.
+    fn check_model(&self, frames: usize) -> Result<(), RunError> {
+        if frames == 0 || self.non_finite < frames {
+            return Ok(());
+        }
+        let Some((_, source, first)) = &self.first else {
+            return Ok(());
+        };
+        Err(RunError::BrokenModel {
+            field: crate::cues::model_field(source)
+                .unwrap_or("cues")
+                .to_owned(),
+            frames,
+            first: first.clone(),
+        })
+    }
 }
 
 /// Flies `scenario` once and tracks it with every method in `methods`: the frames are
@@ -300,9 +377,10 @@ pub fn fly(
 ) -> Result<FlownCase, RunError> {
     scenario.validate()?;
     for m in methods {
-        m.params
-            .validate()
-            .map_err(|e| RunError::Tracker(format!("method {}: {e}", m.name)))?;
+        m.params.validate().map_err(|e| RunError::Params {
+            method: m.name.clone(),
+            message: e.to_string(),
+        })?;
     }
     progress(RunProgress::Preparing);
     let world = PatientWorld::build(scenario, 0, scenario_dir)?;
@@ -333,6 +411,7 @@ pub fn fly(
     let needs_rgb = source.needs_rgb();
 
     let mut quality = CueQuality::new();
+    let mut cue_errors = CueErrors::default();
     let mut clip = Clip::new(w, h, source.clip_len());
     let mut truth = Vec::with_capacity(frames);
     let mut tracks: Vec<Vec<TrackedFrame>> = vec![Vec::with_capacity(frames); methods.len()];
@@ -383,7 +462,13 @@ pub fn fly(
                         clip: &views,
                         truth: Some(frame_truth),
                     };
-                    let cues = source.cues(&input).ok();
+                    let cues = match source.cues(&input) {
+                        Ok(c) => Some(c),
+                        Err(e) => {
+                            cue_errors.add(sim.index, &e);
+                            None
+                        }
+                    };
                     if let Some(c) = &cues {
                         quality.add_frame(c, &frame_truth, w, h);
                     }
@@ -438,6 +523,7 @@ pub fn fly(
             None => break,
         }
     }
+    cue_errors.check_model(frames)?;
     let centerlines_mm = world
         .airway
         .tree()
@@ -455,6 +541,7 @@ pub fn fly(
         truth,
         tracks: methods.iter().cloned().zip(tracks).collect(),
         cue_quality: quality.summary(),
+        cue_errors,
         centerlines_mm,
     })
 }
@@ -529,6 +616,12 @@ pub fn report(
         filtered: metrics.filtered.as_ref().map(figures),
         degraded_frames: case.truth.iter().filter(|t| t.degraded).count(),
         failed_frames: track.iter().filter(|r| r.failed).count(),
+        cue_errors: case.cue_errors.frames,
+        first_cue_error: case
+            .cue_errors
+            .first
+            .as_ref()
+            .map(|(i, _, message)| format!("frame {i}: {message}")),
         reinit_count: metrics.reinit_count,
         reinit_frames: metrics.reinit_frames.clone(),
         recovery_frames: metrics.recovery_frames.clone(),

@@ -131,7 +131,7 @@ pub enum TrackError {
     #[error("airway: {0}")]
     Airway(#[from] AirwayError),
     /// `camera.json` is missing or invalid.
-    #[error("camera: {0}")]
+    #[error("--camera: {0}")]
     Camera(#[from] CameraError),
     /// The initial pose is not seven numbers with a unit quaternion, or lies outside the lumen.
     #[error("invalid --init {text:?}: {reason}")]
@@ -211,6 +211,21 @@ pub enum TrackError {
         /// The folder.
         path: PathBuf,
     },
+    /// A model output NaN or infinite values on every frame of the video: it is broken, and
+    /// nothing is written.
+    #[error(
+        "{flag}: the model output NaN or infinite values on all {frames} frames, so it is \
+         broken (check the export, --depth-input/--landmark-input and the normalisation); \
+         allowed: a model whose output is finite on at least one frame. Frame 0: {first}"
+    )]
+    BrokenModel {
+        /// The flag that named the model (`--depth-model`, `--landmark-model`).
+        flag: String,
+        /// Frames in the video.
+        frames: usize,
+        /// The first frame's error, ending with the model file.
+        first: String,
+    },
     /// The tracker could not be set up (parameters, map).
     #[error("tracker: {0}")]
     Tracker(#[from] TrackerError),
@@ -246,7 +261,8 @@ impl TrackError {
             | TrackError::FrameUnreadable { .. }
             | TrackError::Timestamps { .. }
             | TrackError::TimestampCount { .. }
-            | TrackError::Output { .. } => true,
+            | TrackError::Output { .. }
+            | TrackError::BrokenModel { .. } => true,
         }
     }
 }
@@ -271,6 +287,9 @@ pub struct TrackSummary {
     pub failed_frames: usize,
     /// Frames whose cue source returned an error (counted in `failed_frames` too).
     pub cue_errors: usize,
+    /// The first cue error, `frame N: message` (`null` when there was none); every one is in
+    /// the `cue_error` column of `frames.csv`.
+    pub first_cue_error: Option<String>,
     /// Re-initialisations.
     pub reinit_count: usize,
     /// Frames at which it re-initialised.
@@ -391,6 +410,8 @@ impl Recording {
         let mut timings = Timings::default();
         let mut failed_frames = 0;
         let mut cue_errors = 0;
+        let mut non_finite = 0;
+        let mut first_cue_error: Option<(usize, String, String)> = None;
         let mut reinit_frames = Vec::new();
         let mut virtual_view = Frame::default();
         for (index, path) in self.frames.iter().enumerate() {
@@ -407,7 +428,13 @@ impl Recording {
             let started = Instant::now();
             let (cues, cue_error) = match source.cues(&input) {
                 Ok(c) => (Some(c), None),
-                Err(e) => (None, Some(e.to_string())),
+                Err(e) => {
+                    non_finite += usize::from(e.is_non_finite());
+                    if first_cue_error.is_none() {
+                        first_cue_error = Some((index, e.source_name().to_owned(), e.to_string()));
+                    }
+                    (None, Some(e.to_string()))
+                }
             };
             timings.cue_ms.push(ms_since(started));
             let started = Instant::now();
@@ -488,11 +515,29 @@ impl Recording {
                 total,
             });
         }
+        // The rule of scenarios/README.md ("ONNX cues"): non-finite output on every frame is a
+        // broken model, refused before anything is moved into the output folder.
+        if let Some((_, source_name, first)) = &first_cue_error
+            && total > 0
+            && non_finite == total
+        {
+            let flag = match source_name.as_str() {
+                "onnx-landmarks" => "--landmark-model",
+                "onnx-depth" => "--depth-model",
+                other => other,
+            };
+            return Err(TrackError::BrokenModel {
+                flag: flag.to_owned(),
+                frames: total,
+                first: first.clone(),
+            });
+        }
         let summary = TrackSummary {
             cue_source: source.name().to_owned(),
             frames: total,
             failed_frames,
             cue_errors,
+            first_cue_error: first_cue_error.map(|(i, _, message)| format!("frame {i}: {message}")),
             reinit_count: reinit_frames.len(),
             reinit_frames,
             track_ms_per_frame: Timing::of(&timings.track_ms),
@@ -522,10 +567,38 @@ pub fn track_recording(
 
 /// Parses the initial pose `"tx ty tz qx qy qz qw"` (mm, unit quaternion within 1e-3).
 pub fn parse_init(text: &str) -> Result<Pose, TrackError> {
-    text.parse::<Pose>().map_err(|e| TrackError::Init {
+    parse_pose(text).map_err(|reason| TrackError::Init {
         text: text.to_owned(),
-        reason: e.to_string(),
+        reason,
     })
+}
+
+/// The names of a pose's seven numbers, in the TUM order, for messages.
+const POSE_VALUES: [&str; 7] = ["tx", "ty", "tz", "qx", "qy", "qz", "qw"];
+
+/// Parses a pose flag's `"tx ty tz qx qy qz qw"` (mm, unit quaternion within 1e-3); the error
+/// says which value is wrong (not a number, not finite) or how far from unit the quaternion
+/// is. Shared by `track --init` and `render --pose`.
+pub fn parse_pose(text: &str) -> Result<Pose, String> {
+    let words: Vec<&str> = text.split_whitespace().collect();
+    if words.len() != POSE_VALUES.len() {
+        return Err(format!(
+            "expected seven numbers \"tx ty tz qx qy qz qw\" (mm, unit quaternion), got {}",
+            words.len()
+        ));
+    }
+    for (word, name) in words.iter().zip(POSE_VALUES) {
+        match word.parse::<f32>() {
+            Err(_) => return Err(format!("{name} = {word:?} is not a number")),
+            Ok(v) if !v.is_finite() => {
+                return Err(format!(
+                    "{name} = {word} is not finite (allowed: finite numbers)"
+                ));
+            }
+            Ok(_) => {}
+        }
+    }
+    text.parse::<Pose>().map_err(|e| e.to_string())
 }
 
 /// Colour only, for the overlay's virtual view.

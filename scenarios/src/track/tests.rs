@@ -217,6 +217,29 @@ impl CueSource for Broken {
     }
 }
 
+/// A depth model that outputs NaN on the frames `nan_on` says, and the intensity depth on the
+/// others.
+struct NanOn {
+    inner: IntensityDepth,
+    nan_on: fn(usize) -> bool,
+}
+
+impl CueSource for NanOn {
+    fn name(&self) -> &str {
+        "onnx-depth"
+    }
+
+    fn cues(&mut self, input: &CueInput<'_>) -> Result<Cues, CueError> {
+        if (self.nan_on)(input.index) {
+            return Err(CueError::NonFinite {
+                source_name: "onnx-depth".into(),
+                reason: "64 of 64 output values are not finite: nan.onnx".into(),
+            });
+        }
+        self.inner.cues(input)
+    }
+}
+
 fn track(inputs: &TrackInputs, source: &mut dyn CueSource) -> Result<TrackSummary, TrackError> {
     track_recording(inputs, source, &mut |_| {})
 }
@@ -335,6 +358,41 @@ fn a_failing_cue_source_gives_failed_frames_at_the_held_pose() {
     assert!(
         csv.lines().nth(1).expect("row").ends_with("is broken\""),
         "{csv}"
+    );
+}
+
+#[test]
+fn a_model_that_is_nan_on_every_frame_is_refused_and_nothing_is_written() {
+    let root = tempfile::tempdir().expect("tempdir");
+    let out = root.path().join("out");
+    let mut args = inputs(&dataset_dir().join("rgb"), &out);
+    args.overlays = false;
+    let mut always = NanOn {
+        inner: IntensityDepth::new(1),
+        nan_on: |_| true,
+    };
+    let err = track(&args, &mut always).expect_err("a broken model");
+    assert!(
+        matches!(err, TrackError::BrokenModel { .. }) && err.is_bad_input(),
+        "{err}"
+    );
+    let msg = err.to_string();
+    assert!(
+        msg.starts_with("--depth-model:") && msg.ends_with("nan.onnx"),
+        "{msg}"
+    );
+    assert!(!out.exists(), "{msg}: left {out:?} behind");
+    // NaN on one frame only is a failed frame, counted and described, and the job goes on.
+    let mut once = NanOn {
+        inner: IntensityDepth::new(1),
+        nan_on: |i| i == 1,
+    };
+    let summary = track(&args, &mut once).expect("tracks");
+    assert_eq!(summary.cue_errors, 1);
+    let first = summary.first_cue_error.expect("the first cue error");
+    assert!(
+        first.starts_with("frame 1: ") && first.ends_with("nan.onnx"),
+        "{first}"
     );
 }
 
