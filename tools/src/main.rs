@@ -37,7 +37,9 @@ enum Command {
     /// f32 channel `Z`, camera z in mm), normals.exr, ids.png (16-bit branch ids, 65535 = none),
     /// labels.json (camera branch and landmarks) and camera.json.
     ///
-    /// Example: bronchosim render --airway out/p7 --pose "0 -2 60 1 0 0 0" --out out/frame
+    /// Example (after `bronchosim grow --seed 7 --out out/p7`, whose trachea is centred near
+    /// x = −8.7, y = −13.6 mm at z = 60 mm): bronchosim render --airway out/p7 --pose
+    /// "-8.7 -13.6 60 1 0 0 0" --out out/frame
     Render(commands::render::RenderArgs),
     /// Write a training set from a scenario: manifest.json, airway.glb/json/ply, camera.json,
     /// poses.tum, frames.jsonl and rgb/, clean/, depth/, normals/, ids/, masks/ per frame.
@@ -72,9 +74,10 @@ enum Command {
     /// summary.json and overlays/ (the virtual view at the estimate over the real frame, with
     /// detected and projected landmarks), to see whether the tracker locks on.
     ///
-    /// Example: bronchosim track --airway out/p7 --frames out/p7/rgb --camera out/p7/camera.json
-    /// --init "0 -2 60 1 0 0 0" --depth-model bundled:depth-inverse-square
-    /// --out out/track
+    /// Example, on a dataset from `bronchosim generate --out out/ds` (the first line of its
+    /// poses.tum, without the time, is the first frame's pose): bronchosim track --airway out/ds
+    /// --frames out/ds/rgb --camera out/ds/camera.json --init "$(head -n1 out/ds/poses.tum |
+    /// cut -d' ' -f2-)" --depth-model bundled:depth-inverse-square --out out/track
     Track(commands::track::TrackArgs),
     /// List the bundled scenario library, or check a scenario file.
     ///

@@ -40,24 +40,11 @@ pub fn resolve_params(preset: &str, file: Option<&Path>) -> CliResult<TreeParams
         return Ok(base);
     };
     let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read tree parameters: {}", path.display()))
+        .with_context(|| format!("--params: cannot read tree parameters: {}", path.display()))
         .bad_input()?;
-    let overrides: toml::Table = toml::from_str(&text)
-        .with_context(|| format!("malformed TOML: {}", path.display()))
-        .bad_input()?;
-    let mut table = toml::Table::try_from(&base)
-        .context("cannot serialise the preset")
-        .failed()?;
-    table.extend(overrides);
-    let params: TreeParams = toml::Value::Table(table)
-        .try_into()
-        .with_context(|| format!("invalid tree parameters: {}", path.display()))
-        .bad_input()?;
-    params
-        .validate()
-        .with_context(|| format!("invalid tree parameters: {}", path.display()))
-        .bad_input()?;
-    Ok(params)
+    bronchosim_scenarios::airway::params_file(preset, &text, &path.display().to_string())
+        .context("--params")
+        .bad_input()
 }
 
 /// Runs `bronchosim grow`.

@@ -11,6 +11,7 @@ use bronchosim::pose::Pose;
 use bronchosim::render::{
     Appearance, Channels, CpuRenderer, Frame, MucosaTexture, Scene, TextureParams,
 };
+use bronchosim_scenarios::track::parse_pose;
 use clap::{Args, ValueEnum};
 
 use crate::exit::{Classify as _, CliResult};
@@ -33,7 +34,7 @@ pub struct RenderArgs {
     #[arg(long, value_name = "DIR")]
     pub airway: PathBuf,
     /// Camera pose world_from_camera as "tx ty tz qx qy qz qw" (LPS mm, unit quaternion, TUM
-    /// order). Example: --pose "0 -2 60 1 0 0 0" looks down the trachea towards the carina.
+    /// order). Example: --pose "-8.7 -13.6 60 1 0 0 0" looks down the trachea towards the carina.
     #[arg(long, allow_hyphen_values = true)]
     pub pose: String,
     /// camera.json to render with (default: the real bronchoscope calibration at 256×256).
@@ -42,11 +43,12 @@ pub struct RenderArgs {
     /// Renderer backend.
     #[arg(long, value_enum, default_value_t = Backend::Cpu)]
     pub backend: Backend,
-    /// Rescale the camera to this width, pixels (needs --height too).
-    #[arg(long, requires = "height")]
+    /// Rescale the camera to this width, pixels, 16 to 8192 (the range of a scenario's
+    /// `[camera]` and of camera.json; needs --height too).
+    #[arg(long, requires = "height", value_parser = clap::value_parser!(u32).range(16..=8192))]
     pub width: Option<u32>,
-    /// Rescale the camera to this height, pixels (needs --width too).
-    #[arg(long, requires = "width")]
+    /// Rescale the camera to this height, pixels, 16 to 8192 (needs --width too).
+    #[arg(long, requires = "width", value_parser = clap::value_parser!(u32).range(16..=8192))]
     pub height: Option<u32>,
     /// Output folder for rgb.png, depth.exr, normals.exr, ids.png, labels.json, camera.json.
     #[arg(long, value_name = "DIR")]
@@ -58,17 +60,19 @@ pub struct RenderArgs {
 
 /// Runs `bronchosim render`.
 pub fn run(args: &RenderArgs) -> CliResult {
-    let pose: Pose = args
-        .pose
-        .parse()
-        .with_context(|| "invalid --pose")
+    let pose: Pose = parse_pose(&args.pose)
+        .map_err(|reason| anyhow::anyhow!("invalid --pose {:?}: {reason}", args.pose))
         .bad_input()?;
     let mut camera = match &args.camera {
-        Some(path) => Camera::load(path).bad_input()?,
+        Some(path) => Camera::load(path).context("--camera").bad_input()?,
         None => Camera::default_bronchoscope(),
     };
     if let (Some(w), Some(h)) = (args.width, args.height) {
-        camera = camera.scaled(w, h).bad_input()?;
+        camera = camera
+            .scaled(w, h)
+            .and_then(|c| c.check_limits().map(|()| c))
+            .context("--width/--height")
+            .bad_input()?;
     }
     camera.validate().bad_input()?;
     let airway = Airway::load(&args.airway).bad_input()?;

@@ -2,24 +2,29 @@
 
 use std::path::{Path, PathBuf};
 
+use bronchosim_scenarios::Problem;
 use bronchosim_scenarios::cues::default_depth_output;
-use bronchosim_scenarios::run::{RunOptions, RunProgress, run as run_closed_loop};
+use bronchosim_scenarios::run::{RunError, RunOptions, RunProgress, run as run_closed_loop};
 use bronchosim_tracker::cues::{DepthOutput, OnnxDepthParams, OnnxLandmarkParams};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::scenario_arg;
-use crate::exit::{Classify as _, CliResult};
+use crate::exit::{Classify as _, CliError, CliResult, Kind};
 
 /// Arguments of `bronchosim run`.
 #[derive(Args)]
 pub struct RunArgs {
     /// Scenario: a TOML file, or the name of a bundled one. Default: the bundled `quickstart`.
+    /// A scenario with `patients` > 1 is flown for its first patient (patient 0) only, with a
+    /// note: `bench` runs many, `generate` writes every patient's frames.
     pub scenario: Option<String>,
     /// Output folder for gt.tum, est.tum, errors.csv, metrics.json and scenario.toml.
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
-    /// Leave the depth term (1 − NCC) out of the cost.
+    /// Leave the depth term (1 − NCC) out of the cost. At least one term must stay: the
+    /// three --no-* term flags together (or with the scenario's own `[tracker] use_*`) are
+    /// refused.
     #[arg(long)]
     pub no_depth: bool,
     /// Leave the landmark term out of the cost.
@@ -39,8 +44,8 @@ pub struct RunArgs {
     pub depth_model: Option<String>,
     /// What `--depth-model` outputs when the scenario has no `[cues.onnx_depth]`: `depth`
     /// (relative depth) or `disparity` (Depth-Anything-style inverse depth). Default: `depth`
-    /// for `bundled:depth-inverse-square`, `disparity` for a model file.
-    #[arg(long, value_name = "KIND", value_parser = ["depth", "disparity"])]
+    /// for `bundled:depth-inverse-square`, `disparity` for a model file. Needs --depth-model.
+    #[arg(long, value_name = "KIND", value_parser = ["depth", "disparity"], requires = "depth_model")]
     pub depth_output: Option<String>,
     /// Landmarks from this ONNX model on clips of frames instead of the scenario's landmark
     /// cue (needs `--landmark-names`).
@@ -61,6 +66,70 @@ fn cli_path(p: &str) -> PathBuf {
         return PathBuf::from(p);
     }
     std::path::absolute(p).unwrap_or_else(|_| PathBuf::from(p))
+}
+
+/// The flags of `run` that replace a scenario field, for messages: what the user typed is
+/// what the message names.
+fn flag_for_field(args: &RunArgs, field: &str) -> Option<&'static str> {
+    if args.depth_model.is_some() && field.starts_with("cues.onnx_depth") {
+        return Some("--depth-model");
+    }
+    if args.landmark_model.is_some() && field == "cues.onnx_landmarks.names" {
+        return Some("--landmark-names");
+    }
+    if args.landmark_model.is_some() && field.starts_with("cues.onnx_landmarks") {
+        return Some("--landmark-model");
+    }
+    None
+}
+
+/// Classifies a run's error, naming the command line's flag where one set what went wrong.
+fn flag_error(args: &RunArgs, e: RunError) -> CliError {
+    let bad = e.is_bad_input();
+    let named = |flag: &str, field: &str, message: String| {
+        anyhow::anyhow!("{flag} (in place of the scenario's `{field}`): {message}")
+    };
+    let error = match &e {
+        RunError::Scenario(p) => match flag_for_field(args, p.field()) {
+            Some(flag) => {
+                let message = match p {
+                    Problem::WrongType { message, .. } => message.clone(),
+                    other => other.to_string(),
+                };
+                named(flag, p.field(), message)
+            }
+            None => anyhow::Error::new(e),
+        },
+        RunError::BrokenModel { field, .. } => match flag_for_field(args, field) {
+            Some(flag) => named(flag, field, e.to_string()),
+            None => anyhow::Error::new(e),
+        },
+        RunError::Params { message, .. } => {
+            let flags: Vec<&str> = [
+                (args.no_depth, "--no-depth"),
+                (args.no_landmarks, "--no-landmarks"),
+                (args.no_centerline, "--no-centerline"),
+                (args.no_reinit, "--no-reinit"),
+            ]
+            .into_iter()
+            .filter_map(|(on, flag)| on.then_some(flag))
+            .collect();
+            if flags.is_empty() {
+                anyhow::Error::new(e)
+            } else {
+                anyhow::anyhow!(
+                    "{}: {message} (these flags switch terms of the scenario's [tracker] off; \
+                     at least one cost term must stay on)",
+                    flags.join(" ")
+                )
+            }
+        }
+        _ => anyhow::Error::new(e),
+    };
+    CliError {
+        kind: if bad { Kind::BadInput } else { Kind::Failed },
+        error,
+    }
 }
 
 /// Runs `bronchosim run`; exits 1 when the scenario's `[expect]` bounds are missed.
@@ -114,18 +183,39 @@ pub fn run(args: &RunArgs) -> CliResult {
             bar.set_message("tracking");
         }
     };
+    if scenario.scenario.patients > 1 {
+        eprintln!(
+            "note: the scenario has {} patients; `run` flies the first (patient 0) only \
+             (`generate` writes every patient, `bench` runs suites of cases)",
+            scenario.scenario.patients
+        );
+    }
     let result = run_closed_loop(&scenario, &args.out, &options, &progress);
     bar.finish_and_clear();
     let summary = match result {
         Ok(s) => s,
-        Err(e) if e.is_bad_input() => return Err(e).bad_input(),
-        Err(e) => return Err(e).failed(),
+        Err(e) => return Err(flag_error(args, e)),
     };
     let r = &summary.report;
     let recovered = r.recovery_frames.iter().flatten().count();
+    if r.failed_frames > 0 {
+        // Failed frames hold the previous estimate; on a short or slow flight that can look
+        // like good tracking, so the count and the reason come before the figures.
+        eprintln!(
+            "warning: {} of {} frames failed ({} with a cue error{}, {} with the cost above \
+             tau); each holds the previous frame's pose and counts in ATE and SR below",
+            r.failed_frames,
+            r.frames,
+            r.cue_errors,
+            r.first_cue_error
+                .as_deref()
+                .map_or_else(String::new, |e| format!("; first, {e}")),
+            r.failed_frames.saturating_sub(r.cue_errors),
+        );
+    }
     println!(
-        "{}: {} frames, ATE {:.2} ± {:.2} mm (RMSE {:.2}), SR-5 {:.1} %, SR-10 {:.1} %, \
-         orientation {:.1}°",
+        "{}: {} frames (failed ones included, at their held pose), ATE {:.2} ± {:.2} mm \
+         (RMSE {:.2}), SR-5 {:.1} %, SR-10 {:.1} %, orientation {:.1}°",
         r.scenario,
         r.frames,
         r.ate_mean_mm,
@@ -144,18 +234,22 @@ pub fn run(args: &RunArgs) -> CliResult {
             100.0 * f.sr10
         );
     }
+    let recovery = if r.recovery_frames.is_empty() {
+        "no degradation events".to_owned()
+    } else {
+        format!(
+            "recovered {recovered}/{} degradation events (frames: {})",
+            r.recovery_frames.len(),
+            r.recovery_frames
+                .iter()
+                .map(|f| f.map_or_else(|| "never".to_owned(), |n| n.to_string()))
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    };
     println!(
-        "  degraded frames {}, re-initialisations {}, recovered {}/{} degradation events \
-         (frames: {})",
-        r.degraded_frames,
-        r.reinit_count,
-        recovered,
-        r.recovery_frames.len(),
-        r.recovery_frames
-            .iter()
-            .map(|f| f.map_or_else(|| "never".to_owned(), |n| n.to_string()))
-            .collect::<Vec<_>>()
-            .join(", ")
+        "  failed frames {}, degraded frames {}, re-initialisations {}, {recovery}",
+        r.failed_frames, r.degraded_frames, r.reinit_count,
     );
     println!(
         "  tracking {:.1} ms/frame median ({:.1} p95), {:.0} cost evaluations/frame; cues on {} \

@@ -1,10 +1,9 @@
 //! `bronchosim scenarios`: list the bundled scenario library and check scenario files.
 
-use std::path::PathBuf;
-
 use bronchosim_scenarios::library;
 use clap::{Args, Subcommand};
 
+use super::scenario_arg;
 use crate::exit::{Classify as _, CliResult};
 
 /// Arguments of `bronchosim scenarios`.
@@ -23,14 +22,15 @@ pub enum ScenariosAction {
     ///
     /// Example: bronchosim scenarios list
     List,
-    /// Read and validate a scenario file: prints OK and a one-line summary, or the error with
-    /// its file, line and column (exit 2).
+    /// Read and validate a scenario file (or a bundled scenario by name), and the files it
+    /// names: the `[airway] path` folder is loaded, ONNX model and names files must exist.
+    /// Prints OK and a one-line summary, or the error with its file, line and column (exit 2).
     ///
     /// Example: bronchosim scenarios check my-scenario.toml
     Check {
-        /// The scenario file to check.
-        #[arg(value_name = "FILE")]
-        file: PathBuf,
+        /// The scenario file to check, or the name of a bundled scenario.
+        #[arg(value_name = "FILE|NAME")]
+        file: String,
     },
 }
 
@@ -49,14 +49,29 @@ pub fn run(args: &ScenariosArgs) -> CliResult {
             Ok(())
         }
         ScenariosAction::Check { file } => {
-            let scenario = bronchosim_scenarios::load(file).bad_input()?;
+            let (scenario, dir) = scenario_arg::resolve(Some(file))?;
+            bronchosim_scenarios::airway::check_folder(&scenario.airway, &dir)
+                .map_err(|e| anyhow::anyhow!("{e}: {file}"))
+                .bad_input()?;
+            bronchosim_scenarios::cues::check_files(&scenario.cues, &dir)
+                .map_err(|e| anyhow::anyhow!("{e}: {file}"))
+                .bad_input()?;
+            let description = scenario.scenario.description.trim();
             println!(
-                "OK {}: {} ({:?} flight, seed {}): {}",
-                file.display(),
+                "OK {file}: {} ({:?} flight, seed {}{}){}",
                 scenario.scenario.name,
                 scenario.flight.kind,
                 scenario.scenario.seed,
-                scenario.scenario.description
+                if scenario.scenario.patients > 1 {
+                    format!(", {} patients", scenario.scenario.patients)
+                } else {
+                    String::new()
+                },
+                if description.is_empty() {
+                    String::new()
+                } else {
+                    format!(": {description}")
+                }
             );
             Ok(())
         }

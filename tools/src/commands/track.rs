@@ -5,7 +5,9 @@ use std::path::PathBuf;
 
 use bronchosim_scenarios::cues::default_depth_output;
 use bronchosim_scenarios::track::{Recording, TrackInputs, TrackProgress};
-use bronchosim_tracker::cues::{CueSource, DepthOutput, OnnxDepthParams, OnnxLandmarkParams};
+use bronchosim_tracker::cues::{
+    CueParamError, CueSource, DepthOutput, OnnxDepthParams, OnnxLandmarkParams,
+};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -29,7 +31,7 @@ pub struct TrackArgs {
     pub camera: PathBuf,
     /// Pose of the first frame, world_from_camera as "tx ty tz qx qy qz qw" (CT/LPS mm, unit
     /// quaternion, TUM order), inside the airway. For a generated dataset: the first line of
-    /// poses.tum without its time. Example: --init "0 -2 60 1 0 0 0".
+    /// poses.tum without its time. Example: --init "-8.7 -13.6 60 1 0 0 0".
     #[arg(long, value_name = "POSE", allow_hyphen_values = true)]
     pub init: String,
     /// Depth network, ONNX: one input f32 [1, 3, H, W] (ImageNet-normalised RGB), one output
@@ -172,6 +174,14 @@ pub fn run(args: &TrackArgs) -> CliResult {
         summary.total_ms_per_frame.median,
         summary.evaluations_per_frame.median,
     );
+    if let Some(first) = &summary.first_cue_error {
+        eprintln!(
+            "warning: {} of {} frames failed because the cue models gave no usable output \
+             (first, {first}); each holds the previous frame's pose, and frames.csv's \
+             `cue_error` column says why for every one",
+            summary.cue_errors, summary.frames
+        );
+    }
     if 2 * summary.failed_frames > summary.frames && summary.cue_errors < summary.failed_frames {
         eprintln!(
             "warning: most frames failed (cost above tau). Check --init (the pose of the first \
@@ -181,6 +191,26 @@ pub fn run(args: &TrackArgs) -> CliResult {
     }
     println!("  -> {}", summary.out_dir.display());
     Ok(())
+}
+
+/// A model setting's error in terms of the flag that set it (the check is the scenario's, whose
+/// messages name `[cues]` fields).
+fn param_flag(e: CueParamError) -> anyhow::Error {
+    let CueParamError::Invalid {
+        field,
+        value,
+        allowed,
+    } = e;
+    let flag = match field.as_str() {
+        "onnx_depth.model" => "--depth-model",
+        "onnx_depth.input_width" | "onnx_depth.input_height" => "--depth-input",
+        "onnx_landmarks.model" => "--landmark-model",
+        "onnx_landmarks.names" => "--landmark-names",
+        "onnx_landmarks.clip_len" => "--landmark-clip-len",
+        "onnx_landmarks.input_width" | "onnx_landmarks.input_height" => "--landmark-input",
+        _ => return anyhow::anyhow!("model setting `{field}` is {value}: allowed {allowed}"),
+    };
+    anyhow::anyhow!("invalid {flag} {value}: allowed {allowed}")
 }
 
 /// The cue source of the command line's models: the depth network, combined with the landmark
@@ -194,11 +224,13 @@ fn cue_source(args: &TrackArgs, recording: &Recording) -> CliResult<Box<dyn CueS
         Some(DepthOutputArg::Depth) => DepthOutput::Depth,
         None => default_depth_output(&args.depth_model),
     };
+    depth.validate().map_err(param_flag).bad_input()?;
     let landmarks = match (&args.landmark_model, &args.landmark_names) {
         (Some(model), Some(names)) => {
             let mut p = OnnxLandmarkParams::new(model, names);
             p.clip_len = args.landmark_clip_len;
             (p.input_width, p.input_height) = args.landmark_input;
+            p.validate().map_err(param_flag).bad_input()?;
             Some(p)
         }
         _ => None,
