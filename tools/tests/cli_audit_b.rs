@@ -360,3 +360,78 @@ fn render_sizes_follow_the_scenario_range() {
     );
     assert_bad_input(&out, &["--width", "16..=8192"]);
 }
+
+#[test]
+fn track_refuses_a_nan_model_and_names_its_flags() {
+    let dir = scratch("track");
+    std::fs::write(dir.join("tiny.toml"), tiny("")).expect("write");
+    let out = run_in(&dir, &["generate", "tiny.toml", "--out", "ds"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let poses = std::fs::read_to_string(dir.join("ds/poses.tum")).expect("poses");
+    // The first line of poses.tum without its time, as the help's example takes it.
+    let init: Vec<&str> = poses
+        .lines()
+        .next()
+        .expect("a pose")
+        .split_whitespace()
+        .skip(1)
+        .collect();
+    let init = init.join(" ");
+    let base = [
+        "track",
+        "--airway",
+        "ds",
+        "--frames",
+        "ds/rgb",
+        "--camera",
+        "ds/camera.json",
+        "--init",
+        &init,
+        "--no-overlays",
+    ];
+    let with = |extra: &[&str]| {
+        let mut args = base.to_vec();
+        args.extend_from_slice(extra);
+        run_in(&dir, &args)
+    };
+    let nan = fixture("nan_depth.onnx");
+    let out = with(&["--depth-model", &nan, "--depth-input", "8x8", "--out", "t1"]);
+    assert_bad_input(&out, &["--depth-model", "nan_depth.onnx", "all 4 frames"]);
+    assert!(!dir.join("t1").exists());
+    let out = with(&[
+        "--depth-model",
+        "bundled:depth-inverse-square",
+        "--landmark-model",
+        "bundled:landmarks-clip",
+        "--landmark-names",
+        "bundled:landmarks-clip",
+        "--landmark-clip-len",
+        "0",
+        "--out",
+        "t2",
+    ]);
+    assert_bad_input(&out, &["--landmark-clip-len 0", "1..=256"]);
+    let out = with(&[
+        "--depth-model",
+        "bundled:depth-inverse-square",
+        "--out",
+        "t3",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+}
+
+#[test]
+fn a_multi_patient_run_says_it_flies_patient_0() {
+    let dir = scratch("patients");
+    let text = tiny("")
+        .replace("seed = 3\n", "seed = 3\npatients = 2\n")
+        .replace("frames = 4", "frames = 1");
+    std::fs::write(dir.join("multi.toml"), text).expect("write");
+    let out = run_in(&dir, &["run", "multi.toml", "--out", "rx"]);
+    let err = stderr(&out);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("2 patients") && err.contains("patient 0"),
+        "{err}"
+    );
+}

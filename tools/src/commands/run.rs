@@ -101,7 +101,12 @@ fn flag_error(args: &RunArgs, e: RunError) -> CliError {
             None => anyhow::Error::new(e),
         },
         RunError::BrokenModel { field, .. } => match flag_for_field(args, field) {
-            Some(flag) => named(flag, field, e.to_string()),
+            // The message starts with the field; the flag takes its place.
+            Some(flag) => {
+                let text = e.to_string();
+                let rest = text.strip_prefix(&format!("`{field}`: ")).unwrap_or(&text);
+                named(flag, field, rest.to_owned())
+            }
             None => anyhow::Error::new(e),
         },
         RunError::Params { message, .. } => {
