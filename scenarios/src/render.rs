@@ -112,14 +112,16 @@ impl RenderSpec {
             }
             _ => {}
         }
+        // The sides a camera may have anywhere (`[camera]`, camera.json, `render --width`).
+        let sides = bronchosim::camera::Camera::SIDE_PX;
         for (field, v) in [("width", self.width), ("height", self.height)] {
             if let Some(v) = v
-                && !(16..=8192).contains(&v)
+                && !sides.contains(&v)
             {
                 return Err(Problem::OutOfRange {
                     field: format!("render.{field}"),
                     value: v.to_string(),
-                    allowed: "16 to 8192 pixels".to_owned(),
+                    allowed: format!("{} to {} pixels", sides.start(), sides.end()),
                 });
             }
         }

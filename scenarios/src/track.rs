@@ -189,6 +189,14 @@ pub enum TrackError {
         /// The file.
         path: PathBuf,
     },
+    /// The timestamps file cannot be read at all (missing, a folder, not UTF-8).
+    #[error("cannot read the timestamps file ({reason}): {}", path.display())]
+    TimestampsUnreadable {
+        /// Why.
+        reason: String,
+        /// The file.
+        path: PathBuf,
+    },
     /// The timestamps file has a different number of times than there are frames.
     #[error(
         "timestamps file has {times} times but the frames folder has {frames} frames (one time \
@@ -260,6 +268,7 @@ impl TrackError {
             | TrackError::FrameSize { .. }
             | TrackError::FrameUnreadable { .. }
             | TrackError::Timestamps { .. }
+            | TrackError::TimestampsUnreadable { .. }
             | TrackError::TimestampCount { .. }
             | TrackError::Output { .. }
             | TrackError::BrokenModel { .. } => true,
@@ -724,9 +733,8 @@ fn decode_frame(index: usize, path: &Path, camera: &Camera) -> Result<Vec<u8>, T
 
 /// The timestamps file: the first number of every non-blank, non-`#` line, seconds.
 fn read_timestamps(path: &Path, frames: usize) -> Result<Vec<f64>, TrackError> {
-    let text = fs::read_to_string(path).map_err(|e| TrackError::Timestamps {
-        line: 0,
-        reason: format!("cannot read the file ({e})"),
+    let text = fs::read_to_string(path).map_err(|e| TrackError::TimestampsUnreadable {
+        reason: e.to_string(),
         path: path.to_path_buf(),
     })?;
     let mut times: Vec<f64> = Vec::new();

@@ -15,7 +15,7 @@ pub struct ContactSheetArgs {
     /// A dataset folder written by `bronchosim generate` (with its manifest.json).
     #[arg(value_name = "DIR")]
     pub dataset: PathBuf,
-    /// Frames to show, evenly spread over the flight (one column each).
+    /// Frames to show, evenly spread over the flight (one column each; at least 1).
     #[arg(long, default_value_t = 8)]
     pub columns: usize,
     /// Which patient of a multi-patient dataset.

@@ -34,7 +34,8 @@ pub struct GenerateArgs {
     /// Renderer, overriding the scenario's `[render] backend`.
     #[arg(long, value_enum)]
     pub backend: Option<BackendArg>,
-    /// Do only shard i of N (`--shard 0/4`): frames go to shards in contiguous chunks of
+    /// Do only shard i of N (`--shard 0/4`; N from 1 to 100000, 0 ≤ i < N): frames go to
+    /// shards in contiguous chunks of
     /// `[output] shard_chunk_frames`, round robin (whole patients when there are several).
     /// Join the shard folders with `bronchosim merge`.
     #[arg(long, value_name = "i/N")]
