@@ -528,15 +528,7 @@ impl Staging {
     /// Creates the hidden folder `.NAME.bench-merge-PID` beside `out_dir`.
     fn beside(out_dir: &Path) -> Result<Staging, BenchError> {
         let io = bronchosim::dataset::io_err;
-        let parent = match out_dir.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-            _ => PathBuf::from("."),
-        };
-        let created = parent
-            .ancestors()
-            .take_while(|a| !a.as_os_str().is_empty() && !a.exists())
-            .last()
-            .map(Path::to_path_buf);
+        let (parent, created) = bronchosim::dataset::parent_and_first_missing(out_dir);
         let name = out_dir
             .file_name()
             .map_or_else(|| "bench".to_owned(), |n| n.to_string_lossy().into_owned());

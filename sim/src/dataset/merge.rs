@@ -241,15 +241,7 @@ fn staging_dir(out: &Path) -> Result<(PathBuf, Option<PathBuf>), DatasetError> {
             )));
         }
     }
-    let parent = match out.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let created = parent
-        .ancestors()
-        .take_while(|a| !a.as_os_str().is_empty() && !a.exists())
-        .last()
-        .map(Path::to_path_buf);
+    let (parent, created) = super::parent_and_first_missing(out);
     fs::create_dir_all(&parent).map_err(io_err("create folder", &parent))?;
     let name = out
         .file_name()

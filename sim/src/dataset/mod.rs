@@ -79,6 +79,22 @@ pub enum DatasetError {
     },
 }
 
+/// The folder `out` is written in (`.` for a bare name) and the outermost of that folder's
+/// ancestors that does not exist yet: what a writer that creates `out`'s parents must remove
+/// again when it fails, so that a failed run leaves nothing behind.
+pub fn parent_and_first_missing(out: &Path) -> (PathBuf, Option<PathBuf>) {
+    let parent = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let missing = parent
+        .ancestors()
+        .take_while(|a| !a.as_os_str().is_empty() && !a.exists())
+        .last()
+        .map(Path::to_path_buf);
+    (parent, missing)
+}
+
 /// The `map_err` closure for an I/O failure of `action` on `path` (as in
 /// `fs::create_dir_all(p).map_err(io_err("create folder", p))`).
 pub fn io_err<'a>(
