@@ -336,7 +336,7 @@ pub struct CueErrors {
 
 impl CueErrors {
     /// Counts one frame's failure.
-    fn add(&mut self, index: usize, e: &CueError) {
+    pub(crate) fn add(&mut self, index: usize, e: &CueError) {
         self.frames += 1;
         self.non_finite += usize::from(e.is_non_finite());
         if self.first.is_none() {
@@ -348,10 +348,7 @@ impl CueErrors {
     /// every one of the flight's `frames` is broken, and the run is refused; occasional NaN
     /// frames are failed frames and the run goes on.
     fn check_model(&self, frames: usize) -> Result<(), RunError> {
-        if frames == 0 || self.non_finite < frames {
-            return Ok(());
-        }
-        let Some((_, source, first)) = &self.first else {
+        let Some((source, first)) = self.broken_model(frames) else {
             return Ok(());
         };
         Err(RunError::BrokenModel {
@@ -359,8 +356,22 @@ impl CueErrors {
                 .unwrap_or("cues")
                 .to_owned(),
             frames,
-            first: first.clone(),
+            first: first.to_owned(),
         })
+    }
+
+    /// The failing source's name and its first message when every one of `frames` failed with
+    /// non-finite output: the broken-model rule, shared by `run` and `track`.
+    pub(crate) fn broken_model(&self, frames: usize) -> Option<(&str, &str)> {
+        let (_, source, first) = self.first.as_ref()?;
+        (frames > 0 && self.non_finite == frames).then_some((source, first))
+    }
+
+    /// The first failure as `frame N: message`.
+    pub(crate) fn first_line(&self) -> Option<String> {
+        self.first
+            .as_ref()
+            .map(|(i, _, message)| format!("frame {i}: {message}"))
     }
 }
 
@@ -617,11 +628,7 @@ pub fn report(
         degraded_frames: case.truth.iter().filter(|t| t.degraded).count(),
         failed_frames: track.iter().filter(|r| r.failed).count(),
         cue_errors: case.cue_errors.frames,
-        first_cue_error: case
-            .cue_errors
-            .first
-            .as_ref()
-            .map(|(i, _, message)| format!("frame {i}: {message}")),
+        first_cue_error: case.cue_errors.first_line(),
         reinit_count: metrics.reinit_count,
         reinit_frames: metrics.reinit_frames.clone(),
         recovery_frames: metrics.recovery_frames.clone(),

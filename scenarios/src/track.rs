@@ -56,7 +56,7 @@ use serde::Serialize;
 
 use crate::cues::Clip;
 use crate::output::check_out_dir;
-use crate::run::Timing;
+use crate::run::{CueErrors, Timing};
 
 mod overlay;
 #[cfg(test)]
@@ -418,9 +418,7 @@ impl Recording {
         let mut csv = format!("{CSV_HEADER}\n");
         let mut timings = Timings::default();
         let mut failed_frames = 0;
-        let mut cue_errors = 0;
-        let mut non_finite = 0;
-        let mut first_cue_error: Option<(usize, String, String)> = None;
+        let mut cue_errors = CueErrors::default();
         let mut reinit_frames = Vec::new();
         let mut virtual_view = Frame::default();
         for (index, path) in self.frames.iter().enumerate() {
@@ -438,10 +436,7 @@ impl Recording {
             let (cues, cue_error) = match source.cues(&input) {
                 Ok(c) => (Some(c), None),
                 Err(e) => {
-                    non_finite += usize::from(e.is_non_finite());
-                    if first_cue_error.is_none() {
-                        first_cue_error = Some((index, e.source_name().to_owned(), e.to_string()));
-                    }
+                    cue_errors.add(index, &e);
                     (None, Some(e.to_string()))
                 }
             };
@@ -451,7 +446,6 @@ impl Recording {
             timings.track_ms.push(ms_since(started));
             timings.evaluations.push(estimate.evaluations as f64);
             failed_frames += usize::from(estimate.failed);
-            cue_errors += usize::from(cue_error.is_some());
             if estimate.reinit {
                 reinit_frames.push(index);
             }
@@ -526,11 +520,8 @@ impl Recording {
         }
         // The rule of scenarios/README.md ("ONNX cues"): non-finite output on every frame is a
         // broken model, refused before anything is moved into the output folder.
-        if let Some((_, source_name, first)) = &first_cue_error
-            && total > 0
-            && non_finite == total
-        {
-            let flag = match source_name.as_str() {
+        if let Some((source_name, first)) = cue_errors.broken_model(total) {
+            let flag = match source_name {
                 "onnx-landmarks" => "--landmark-model",
                 "onnx-depth" => "--depth-model",
                 other => other,
@@ -538,15 +529,15 @@ impl Recording {
             return Err(TrackError::BrokenModel {
                 flag: flag.to_owned(),
                 frames: total,
-                first: first.clone(),
+                first: first.to_owned(),
             });
         }
         let summary = TrackSummary {
             cue_source: source.name().to_owned(),
             frames: total,
             failed_frames,
-            cue_errors,
-            first_cue_error: first_cue_error.map(|(i, _, message)| format!("frame {i}: {message}")),
+            cue_errors: cue_errors.frames,
+            first_cue_error: cue_errors.first_line(),
             reinit_count: reinit_frames.len(),
             reinit_frames,
             track_ms_per_frame: Timing::of(&timings.track_ms),
@@ -576,38 +567,10 @@ pub fn track_recording(
 
 /// Parses the initial pose `"tx ty tz qx qy qz qw"` (mm, unit quaternion within 1e-3).
 pub fn parse_init(text: &str) -> Result<Pose, TrackError> {
-    parse_pose(text).map_err(|reason| TrackError::Init {
+    text.parse::<Pose>().map_err(|e| TrackError::Init {
         text: text.to_owned(),
-        reason,
+        reason: e.to_string(),
     })
-}
-
-/// The names of a pose's seven numbers, in the TUM order, for messages.
-const POSE_VALUES: [&str; 7] = ["tx", "ty", "tz", "qx", "qy", "qz", "qw"];
-
-/// Parses a pose flag's `"tx ty tz qx qy qz qw"` (mm, unit quaternion within 1e-3); the error
-/// says which value is wrong (not a number, not finite) or how far from unit the quaternion
-/// is. Shared by `track --init` and `render --pose`.
-pub fn parse_pose(text: &str) -> Result<Pose, String> {
-    let words: Vec<&str> = text.split_whitespace().collect();
-    if words.len() != POSE_VALUES.len() {
-        return Err(format!(
-            "expected seven numbers \"tx ty tz qx qy qz qw\" (mm, unit quaternion), got {}",
-            words.len()
-        ));
-    }
-    for (word, name) in words.iter().zip(POSE_VALUES) {
-        match word.parse::<f32>() {
-            Err(_) => return Err(format!("{name} = {word:?} is not a number")),
-            Ok(v) if !v.is_finite() => {
-                return Err(format!(
-                    "{name} = {word} is not finite (allowed: finite numbers)"
-                ));
-            }
-            Ok(_) => {}
-        }
-    }
-    text.parse::<Pose>().map_err(|e| e.to_string())
 }
 
 /// Colour only, for the overlay's virtual view.

@@ -90,13 +90,13 @@ impl Pose {
 /// Why a pose or trajectory could not be read.
 #[derive(Debug, thiserror::Error)]
 pub enum PoseError {
-    /// The text is not seven numbers `tx ty tz qx qy qz qw`.
-    #[error(
-        "pose must be seven numbers \"tx ty tz qx qy qz qw\" (mm, unit quaternion), got {got:?}"
-    )]
+    /// The text is not seven finite numbers `tx ty tz qx qy qz qw`.
+    #[error("pose {got:?}: {reason}")]
     Malformed {
         /// What was given.
         got: String,
+        /// Which value is wrong and why (not a number, not finite), or how many there were.
+        reason: String,
     },
     /// The quaternion is not unit length (|q| must be within 1e-3 of 1).
     #[error("pose quaternion is not unit length (|q| = {norm}); normalise it first")]
@@ -124,16 +124,27 @@ pub enum PoseError {
     },
 }
 
-fn parse_seven(text: &str) -> Option<[f32; 7]> {
+/// `tx ty tz qx qy qz qw` as seven finite f32; the error names the value that is not one.
+fn parse_seven(text: &str) -> Result<[f32; 7], String> {
+    let words: Vec<&str> = text.split_whitespace().collect();
+    if words.len() != 7 {
+        return Err(format!(
+            "expected seven numbers \"tx ty tz qx qy qz qw\" (mm, unit quaternion), got {}",
+            words.len()
+        ));
+    }
     let mut out = [0f32; 7];
-    let mut it = text.split_whitespace();
-    for v in &mut out {
-        *v = it.next()?.parse().ok()?;
+    for ((v, word), name) in out.iter_mut().zip(&words).zip(&TUM_FIELDS[1..]) {
+        *v = word
+            .parse()
+            .map_err(|_| format!("{name} = {word:?} is not a number"))?;
         if !v.is_finite() {
-            return None;
+            return Err(format!(
+                "{name} = {word} is not finite (allowed: finite numbers)"
+            ));
         }
     }
-    it.next().is_none().then_some(out)
+    Ok(out)
 }
 
 impl std::str::FromStr for Pose {
@@ -141,8 +152,9 @@ impl std::str::FromStr for Pose {
 
     /// Parses `"tx ty tz qx qy qz qw"` (mm; unit quaternion, the TUM order).
     fn from_str(text: &str) -> Result<Self, Self::Err> {
-        let v = parse_seven(text).ok_or_else(|| PoseError::Malformed {
+        let v = parse_seven(text).map_err(|reason| PoseError::Malformed {
             got: text.to_owned(),
+            reason,
         })?;
         let q = Quat::from_xyzw(v[3], v[4], v[5], v[6]);
         let norm = q.length();

@@ -11,7 +11,6 @@ use bronchosim::pose::Pose;
 use bronchosim::render::{
     Appearance, Channels, CpuRenderer, Frame, MucosaTexture, Scene, TextureParams,
 };
-use bronchosim_scenarios::track::parse_pose;
 use clap::{Args, ValueEnum};
 
 use crate::exit::{Classify as _, CliResult};
@@ -60,9 +59,7 @@ pub struct RenderArgs {
 
 /// Runs `bronchosim render`.
 pub fn run(args: &RenderArgs) -> CliResult {
-    let pose: Pose = parse_pose(&args.pose)
-        .map_err(|reason| anyhow::anyhow!("invalid --pose {:?}: {reason}", args.pose))
-        .bad_input()?;
+    let pose: Pose = args.pose.parse().context("invalid --pose").bad_input()?;
     let mut camera = match &args.camera {
         Some(path) => Camera::load(path).context("--camera").bad_input()?,
         None => Camera::default_bronchoscope(),
