@@ -23,6 +23,7 @@
 //! ```
 
 mod bvh;
+mod eye_cut;
 mod primary;
 pub mod shapes;
 mod triangle;
@@ -30,6 +31,7 @@ mod wide;
 mod wide_traverse;
 
 pub use bvh::{Bvh, BvhNode, BvhTriangle, MAX_DEPTH};
+pub use eye_cut::EyeCut;
 pub use primary::{MIN_GRID_Z, PrimaryGrid, PrimaryView};
 
 use glam::Vec3;

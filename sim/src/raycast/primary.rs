@@ -21,7 +21,7 @@ use rayon::prelude::*;
 use wide::f32x4;
 
 use super::triangle::WatertightRay;
-use super::{Bvh, BvhNode, Hit, STACK};
+use super::{Bvh, BvhNode, EyeCut, Hit, STACK};
 
 /// Unit rays with a smaller camera-frame z (more than ≈ 75° off axis) stay out of the grid: their
 /// pinhole coordinates grow without bound towards 90°, which would stretch the grid. They are
@@ -72,6 +72,24 @@ impl PrimaryView {
         let inv_z = 1.0 / d.z;
         bvh.intersect_range(
             self.origin_mm,
+            self.world_from_camera * d,
+            self.near_mm * inv_z,
+            self.far_mm * inv_z,
+        )
+    }
+
+    /// [`Self::cast`] through `cut`, the tree's cut around this eye
+    /// ([`Bvh::eye_cut`]`(self.origin_mm)`): the same hit bit for bit, for frames that cast many
+    /// single rays.
+    #[inline]
+    pub fn cast_from(&self, bvh: &Bvh, cut: &mut EyeCut, d: Vec3) -> Option<Hit> {
+        debug_assert_eq!(cut.origin(), self.origin_mm, "the cut is of another eye");
+        if !usable(d) {
+            return None;
+        }
+        let inv_z = 1.0 / d.z;
+        bvh.intersect_from_eye(
+            cut,
             self.world_from_camera * d,
             self.near_mm * inv_z,
             self.far_mm * inv_z,
@@ -457,8 +475,11 @@ impl Bvh {
                 }
             }
         }
-        for &i in &grid.loose {
-            hits[i as usize] = eye.cast(self, dirs_camera[i as usize]);
+        if !grid.loose.is_empty() {
+            let mut cut = self.eye_cut(eye.origin_mm);
+            for &i in &grid.loose {
+                hits[i as usize] = eye.cast_from(self, &mut cut, dirs_camera[i as usize]);
+            }
         }
     }
 

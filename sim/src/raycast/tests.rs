@@ -624,3 +624,60 @@ fn primary_hits_of_degenerate_input_are_the_single_rays() {
         }
     }
 }
+
+#[test]
+fn rays_from_an_eye_cut_equal_rays_from_the_root() {
+    // Many eyes (near the wall inside the lumens, anywhere in the box, outside it), each with
+    // many rays and clip ranges: starting from the eye's cut must give the binary tree's hit,
+    // bit for bit, as the root traversal does.
+    let (mesh, bvh) = grown_mesh();
+    let mut rng = seed::stream(1, "test.raycast.eye_cut", 0);
+    let (_, hi) = bvh.bounds_mm();
+    let (mut hits, mut opened) = (0, 0);
+    for i in 0..300 {
+        let eye = if i % 10 == 9 {
+            // Outside the root's box: the cut is the root's lanes.
+            hi + random_unit(&mut rng).abs() * rng.random_range(1.0..20.0)
+        } else {
+            parity_origin(mesh, bvh, &mut rng, i)
+        };
+        let mut cut = bvh.eye_cut(eye);
+        assert!(cut.is_usable(), "eye {i} at {eye}");
+        assert_eq!(cut.origin(), eye);
+        opened += usize::from(cut.children() > 4);
+        for k in 0..30 {
+            let dir = random_unit(&mut rng) * rng.random_range(0.5..2.0);
+            let t_min = if k % 3 == 0 {
+                rng.random_range(0.0..5.0)
+            } else {
+                0.0
+            };
+            let t_max = if k % 4 == 0 {
+                rng.random_range(1.0..30.0)
+            } else {
+                1e4
+            };
+            let binary = bvh.intersect_range_binary(eye, dir, t_min, t_max);
+            let from_cut = bvh.intersect_from_eye(&mut cut, dir, t_min, t_max);
+            assert_eq!(from_cut, binary, "eye {i} ray {k}");
+            hits += usize::from(binary.is_some());
+        }
+    }
+    // The test means something only if the eyes sit inside boxes and the rays hit walls.
+    assert!(
+        opened > 200,
+        "{opened} of 300 cuts opened boxes around the eye"
+    );
+    assert!(hits > 2500, "{hits} of 9000 rays hit");
+}
+
+#[test]
+fn an_eye_cut_of_a_non_finite_eye_is_unusable_and_hits_nothing() {
+    let (_, bvh) = grown_mesh();
+    for eye in [Vec3::NAN, Vec3::new(0.0, f32::INFINITY, 0.0)] {
+        let mut cut = bvh.eye_cut(eye);
+        assert!(!cut.is_usable());
+        assert_eq!(cut.children(), 0);
+        assert_eq!(bvh.intersect_from_eye(&mut cut, Vec3::Z, 0.0, 1e4), None);
+    }
+}

@@ -38,7 +38,7 @@ pub(crate) struct WideNode {
 }
 
 impl WideNode {
-    const EMPTY: WideNode = WideNode {
+    pub(crate) const EMPTY: WideNode = WideNode {
         lo: [[f32::INFINITY; WIDTH]; 3],
         hi: [[f32::NEG_INFINITY; WIDTH]; 3],
         child: [0; WIDTH],

@@ -43,19 +43,19 @@ fn sorted_lanes(mask: u32, key: impl Fn(usize) -> (u32, f32)) -> ([usize; WIDTH]
 /// Stack entries of the single-ray traversals that fit on the call stack (wide trees of up to 21
 /// levels); deeper trees take a heap stack. Airway trees are far shallower: the grown airway of
 /// `raycast::tests` collapses from 22 binary levels to 12 wide ones.
-const SMALL_STACK: usize = 64;
+pub(super) const SMALL_STACK: usize = 64;
 
 /// A child waiting on the single-ray stack: node index or first triangle, triangle count (0 for
 /// a node) and the ray's entry parameter into its box.
-#[derive(Clone, Copy)]
-struct Pending {
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Pending {
     child: u32,
     count: u32,
     t_enter: f32,
 }
 
 impl Pending {
-    const ZERO: Pending = Pending {
+    pub(super) const ZERO: Pending = Pending {
         child: 0,
         count: 0,
         t_enter: 0.0,
@@ -79,11 +79,24 @@ impl Bvh {
         // than by `MAX_DEPTH` keeps its initialisation (a memset per ray) small.
         if self.wide.stack_need() <= SMALL_STACK {
             let mut stack = [Pending::ZERO; SMALL_STACK];
-            self.intersect_wide_with(ray, t_min, t_max, &mut stack)
+            self.intersect_wide_with(ray, t_min, t_max, &mut stack, &[])
         } else {
             let mut stack = vec![Pending::ZERO; self.wide.stack_need()];
-            self.intersect_wide_with(ray, t_min, t_max, &mut stack)
+            self.intersect_wide_with(ray, t_min, t_max, &mut stack, &[])
         }
+    }
+
+    /// [`Self::intersect_wide`] started from an eye's cut rather than the root (the ray's
+    /// origin must be the cut's eye; `stack` holds the cut and the tree's depth).
+    pub(super) fn intersect_wide_from(
+        &self,
+        cut: &[WideNode],
+        ray: &PreparedRay,
+        t_min: f32,
+        t_max: f32,
+        stack: &mut [Pending],
+    ) -> Option<Hit> {
+        self.intersect_wide_with(ray, t_min, t_max, stack, cut)
     }
 
     #[inline(always)]
@@ -93,6 +106,7 @@ impl Bvh {
         t_min: f32,
         t_max: f32,
         stack: &mut [Pending],
+        cut: &[WideNode],
     ) -> Option<Hit> {
         let nodes = &self.wide.nodes;
         let lanes = RayLanes::new(ray.origin.to_array(), ray.inv_dir.to_array());
@@ -101,6 +115,25 @@ impl Bvh {
         let mut best: Option<(u32, f32, f32)> = None;
         let mut sp = 0usize;
         let (mut child, mut count) = (0u32, 0u32);
+        if !cut.is_empty() {
+            // The cut's boxes are nearest first: pushed last to first, they pop in that order.
+            for node in cut.iter().rev() {
+                let (near4, mut mask) = enter4(node, &lanes, t_min4, t_max);
+                let near = near4.to_array();
+                while mask != 0 {
+                    let i = (31 - mask.leading_zeros()) as usize;
+                    mask &= !(1 << i);
+                    stack[sp] = Pending::lane(node, i, near[i]);
+                    sp += 1;
+                }
+            }
+            if sp == 0 {
+                return None;
+            }
+            sp -= 1;
+            child = stack[sp].child;
+            count = stack[sp].count;
+        }
         loop {
             if count > 0 {
                 let first = child as usize;

@@ -373,10 +373,12 @@ impl DepthRenderer {
         }
         // Small grids cast single rays on the wide tree: neighbouring rays are ≈ 4–8° apart
         // at 16×16 and 32×32, too far for a packet to share nodes (see `PACKET_MIN_WIDTH`).
+        // Every ray starts at the eye: the boxes around it are worked out once, not per ray.
+        let mut cut = scene.bvh.eye_cut(eye.origin_mm);
         match branch_ids {
             Some(ids) => {
                 for ((depth, id), d) in depth_mm.iter_mut().zip(ids.iter_mut()).zip(dirs) {
-                    match eye.cast(&scene.bvh, *d) {
+                    match eye.cast_from(&scene.bvh, &mut cut, *d) {
                         Some(hit) => {
                             *depth = hit.t_mm * d.z;
                             *id = hit_branch(scene, &hit);
@@ -390,7 +392,9 @@ impl DepthRenderer {
             }
             None => {
                 for (depth, d) in depth_mm.iter_mut().zip(dirs) {
-                    *depth = eye.cast(&scene.bvh, *d).map_or(0.0, |h| h.t_mm * d.z);
+                    *depth = eye
+                        .cast_from(&scene.bvh, &mut cut, *d)
+                        .map_or(0.0, |h| h.t_mm * d.z);
                 }
             }
         }
