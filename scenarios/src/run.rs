@@ -45,6 +45,9 @@ pub struct RunOptions {
     pub force: bool,
     /// Folder that relative paths in the scenario (`airway.path`) are relative to.
     pub scenario_dir: PathBuf,
+    /// Which patient of a multi-patient scenario to fly (0 for the first; the same airway,
+    /// flight and seed as `generate`'s `patient_NNN`).
+    pub patient: usize,
 }
 
 /// How far a run is.
@@ -67,6 +70,19 @@ pub enum RunError {
     /// The scenario is not allowed.
     #[error("scenario: {0}")]
     Scenario(#[from] Problem),
+    /// The patient asked for is not one of the scenario's.
+    #[error(
+        "patient {patient}: the scenario `{scenario}` has {patients} patient(s); allowed: 0 to {}",
+        patients.saturating_sub(1)
+    )]
+    Patient {
+        /// The patient asked for.
+        patient: usize,
+        /// The scenario's `scenario.patients`.
+        patients: u32,
+        /// The scenario's name.
+        scenario: String,
+    },
     /// The output folder is not empty and `force` was not given.
     #[error("{reason}: {path}")]
     Output {
@@ -118,6 +134,7 @@ impl RunError {
     pub fn is_bad_input(&self) -> bool {
         match self {
             RunError::Scenario(_)
+            | RunError::Patient { .. }
             | RunError::Output { .. }
             | RunError::Params { .. }
             | RunError::BrokenModel { .. } => true,
@@ -186,6 +203,10 @@ pub struct TrajectoryFigures {
 pub struct RunReport {
     /// The scenario's name.
     pub scenario: String,
+    /// Which of the scenario's patients was flown (0 for a one-patient scenario).
+    pub patient: usize,
+    /// That patient's seed: the scenario's own for a one-patient scenario.
+    pub seed: u64,
     /// Method: which terms and whether re-initialisation was on.
     pub method: MethodFigures,
     /// Frames in the flight.
@@ -310,6 +331,10 @@ pub struct TrackedFrame {
 pub struct FlownCase {
     /// The scenario's name.
     pub scenario: String,
+    /// Which of the scenario's patients was flown.
+    pub patient: usize,
+    /// That patient's seed (the scenario's seed for a one-patient scenario).
+    pub seed: u64,
     /// The truth, one entry per frame.
     pub truth: Vec<TruthFrame>,
     /// Per method (in the order asked for), one entry per frame.
@@ -375,7 +400,8 @@ impl CueErrors {
     }
 }
 
-/// Flies `scenario` once and tracks it with every method in `methods`: the frames are
+/// Flies patient `patient` of `scenario` (its airway, flight and seed as `generate` makes
+/// them) and tracks it with every method in `methods`: the frames are
 /// simulated and the cues made once, then each tracker gets the same cues, so methods differ by
 /// their settings alone. Frames are simulated in parallel batches; the methods track each batch
 /// in parallel, each in frame order, while the next batch is simulated, so results do not
@@ -384,9 +410,18 @@ pub fn fly(
     scenario: &Scenario,
     methods: &[MethodSpec],
     scenario_dir: &Path,
+    patient: usize,
     progress: &(dyn Fn(RunProgress) + Sync),
 ) -> Result<FlownCase, RunError> {
     scenario.validate()?;
+    let patients = scenario.scenario.patients;
+    if patient >= patients as usize {
+        return Err(RunError::Patient {
+            patient,
+            patients,
+            scenario: scenario.scenario.name.clone(),
+        });
+    }
     for m in methods {
         m.params.validate().map_err(|e| RunError::Params {
             method: m.name.clone(),
@@ -394,7 +429,7 @@ pub fn fly(
         })?;
     }
     progress(RunProgress::Preparing);
-    let world = PatientWorld::build(scenario, 0, scenario_dir)?;
+    let world = PatientWorld::build(scenario, patient, scenario_dir)?;
     // Tracking renders on the CPU fast path; the frames themselves on the CPU renderer, so
     // that a run's numbers never depend on the machine having a GPU.
     let (renderer, _, _) = Renderer::new(Backend::Cpu, &world)?;
@@ -549,6 +584,8 @@ pub fn fly(
         .collect();
     Ok(FlownCase {
         scenario: scenario.scenario.name.clone(),
+        patient,
+        seed: world.seed,
         truth,
         tracks: methods.iter().cloned().zip(tracks).collect(),
         cue_quality: quality.summary(),
@@ -610,6 +647,8 @@ pub fn report(
     let evals: Vec<f64> = track.iter().map(|t| t.evaluations as f64).collect();
     let report = RunReport {
         scenario: case.scenario.clone(),
+        patient: case.patient,
+        seed: case.seed,
         method: MethodFigures {
             name: spec.name.clone(),
             depth: spec.params.use_depth,
@@ -707,7 +746,13 @@ pub fn run(
         name: "run".to_owned(),
         params: run_params(scenario, options),
     };
-    let case = fly(scenario, &[method], &options.scenario_dir, progress)?;
+    let case = fly(
+        scenario,
+        &[method],
+        &options.scenario_dir,
+        options.patient,
+        progress,
+    )?;
     let (errors, report) = report(&case, 0, &scenario.expect)?;
     write_method_outputs(out_dir, &case, 0, &errors, &report)?;
     if let Ok(toml) = scenario.to_toml() {

@@ -421,17 +421,54 @@ fn track_refuses_a_nan_model_and_names_its_flags() {
 }
 
 #[test]
-fn a_multi_patient_run_says_it_flies_patient_0() {
+fn run_flies_the_patient_asked_for_as_generate_makes_it() {
     let dir = scratch("patients");
     let text = tiny("")
         .replace("seed = 3\n", "seed = 3\npatients = 2\n")
-        .replace("frames = 4", "frames = 1");
+        .replace("frames = 4", "frames = 2");
     std::fs::write(dir.join("multi.toml"), text).expect("write");
-    let out = run_in(&dir, &["run", "multi.toml", "--out", "rx"]);
-    let err = stderr(&out);
-    assert!(out.status.success(), "{err}");
-    assert!(
-        err.contains("2 patients") && err.contains("patient 0"),
-        "{err}"
+    let generated = run_in(&dir, &["generate", "multi.toml", "--out", "gx"]);
+    assert!(generated.status.success(), "{}", stderr(&generated));
+    let read = |p: &str| std::fs::read_to_string(dir.join(p)).expect(p);
+    for patient in ["0", "1"] {
+        let out_dir = format!("r{patient}");
+        let out = run_in(
+            &dir,
+            &["run", "multi.toml", "--patient", patient, "--out", &out_dir],
+        );
+        let err = stderr(&out);
+        assert!(out.status.success(), "{err}");
+        assert!(
+            err.contains("2 patients") && err.contains(&format!("flying patient {patient}")),
+            "{err}"
+        );
+        // The truth the tracker was scored against is the flight generate wrote.
+        let truth = read(&format!("{out_dir}/gt.tum"));
+        let poses = read(&format!("gx/patient_00{patient}/poses.tum"));
+        let data = |text: &str| -> Vec<String> {
+            text.lines()
+                .filter(|l| !l.starts_with('#'))
+                .map(str::to_owned)
+                .collect()
+        };
+        assert_eq!(data(&truth).len(), 2, "{truth}");
+        assert_eq!(data(&truth), data(&poses), "patient {patient}");
+        let metrics: serde_json::Value =
+            serde_json::from_str(&read(&format!("{out_dir}/metrics.json"))).expect("json");
+        assert_eq!(
+            metrics["patient"],
+            serde_json::json!(patient.parse::<u64>().expect("a digit"))
+        );
+    }
+    assert_ne!(
+        read("r0/gt.tum"),
+        read("r1/gt.tum"),
+        "two patients, two airways"
     );
+    let out = run_in(
+        &dir,
+        &["run", "multi.toml", "--patient", "2", "--out", "r2"],
+    );
+    assert_bad_input(&out, &["--patient 2", "2 patient(s)", "allowed: 0 to 1"]);
+    assert!(!dir.join("r2").exists(), "nothing is left behind");
 }

@@ -264,7 +264,7 @@ fn run_case(
         .collect();
     // Library scenarios are compiled in; paths inside them are relative to the library folder.
     let scenario_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("library");
-    let flown = fly(&case.scenario, &methods, &scenario_dir, progress)?;
+    let flown = fly(&case.scenario, &methods, &scenario_dir, 0, progress)?;
     let case_dir = out_dir.join("cases").join(&case.id);
     let mut results = Vec::with_capacity(methods.len());
     let mut reports = Vec::with_capacity(methods.len());

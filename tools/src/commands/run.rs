@@ -16,9 +16,12 @@ use crate::exit::{Classify as _, CliError, CliResult, Kind};
 #[derive(Args)]
 pub struct RunArgs {
     /// Scenario: a TOML file, or the name of a bundled one. Default: the bundled `quickstart`.
-    /// A scenario with `patients` > 1 is flown for its first patient (patient 0) only, with a
-    /// note: `bench` runs many, `generate` writes every patient's frames.
+    /// A scenario with `patients` > 1 is flown for one patient (see --patient).
     pub scenario: Option<String>,
+    /// Which patient of a multi-patient scenario to fly, from 0 to `patients` − 1: the same
+    /// airway, flight and seed as `generate`'s `patient_NNN` folder.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub patient: usize,
     /// Output folder for gt.tum, est.tum, errors.csv, metrics.json and scenario.toml.
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
@@ -90,6 +93,7 @@ fn flag_error(args: &RunArgs, e: RunError) -> CliError {
         anyhow::anyhow!("{flag} (in place of the scenario's `{field}`): {message}")
     };
     let error = match &e {
+        RunError::Patient { .. } => anyhow::anyhow!("--patient {}: {e}", args.patient),
         RunError::Scenario(p) => match flag_for_field(args, p.field()) {
             Some(flag) => {
                 let message = match p {
@@ -170,6 +174,7 @@ pub fn run(args: &RunArgs) -> CliResult {
         no_reinit: args.no_reinit,
         force: args.force,
         scenario_dir,
+        patient: args.patient,
     };
     let bar = ProgressBar::new(0);
     bar.set_style(
@@ -188,11 +193,11 @@ pub fn run(args: &RunArgs) -> CliResult {
             bar.set_message("tracking");
         }
     };
-    if scenario.scenario.patients > 1 {
+    if scenario.scenario.patients > 1 && args.patient < scenario.scenario.patients as usize {
         eprintln!(
-            "note: the scenario has {} patients; `run` flies the first (patient 0) only \
-             (`generate` writes every patient, `bench` runs suites of cases)",
-            scenario.scenario.patients
+            "note: the scenario has {} patients; flying patient {} (pass --patient N for \
+             another; `generate` writes every patient)",
+            scenario.scenario.patients, args.patient
         );
     }
     let result = run_closed_loop(&scenario, &args.out, &options, &progress);
