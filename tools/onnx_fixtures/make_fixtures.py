@@ -9,8 +9,8 @@ Run from the repository root (see README.md in this folder):
 It writes, next to this script:
 - depth_inverse_square.onnx: a physics-grounded relative-depth model (see `depth_model`);
 - landmarks_clip.onnx + landmarks_clip.names.json: a landmark model on 16-frame clips;
-- bad_rank.onnx, bad_type.onnx, bad_output.onnx, nan_depth.onnx, nan_landmarks.onnx: tiny
-  broken models for the error tests;
+- bad_rank.onnx, bad_type.onnx, bad_output.onnx, nan_depth.onnx, nan_landmarks.onnx,
+  nan_when_dark.onnx: tiny broken models for the error tests;
 - reference/: onnxruntime's outputs on fixed inputs, which tract's must match (the Rust tests
   rebuild the same inputs from the same integer formulas, so CI needs no Python).
 
@@ -275,6 +275,34 @@ def bad_models():
 
 
 # Reference inputs: integer formulas, rebuilt identically in tracker/tests/onnx_reference.rs.
+def nan_when_dark_model():
+    """A depth model that is broken on dark frames only: finite relative depth (the channel mean
+    plus 3, so positive for any ImageNet-normalised input) where the frame's mean normalised
+    value is at least -1.5, NaN (sqrt of a negative, divided by itself) where it is darker, as
+    a frame sunk to black by an underexposure event is. For the test that a model failing on
+    some frames fails those frames only."""
+    f = TensorProto.FLOAT
+    vi = helper.make_tensor_value_info
+    save(
+        helper.make_graph(
+            [
+                helper.make_node("ReduceMean", ["image"], ["channels"], axes=[1], keepdims=1),
+                helper.make_node("Add", ["channels", "three"], ["relative"]),
+                helper.make_node("ReduceMean", ["image"], ["mean"], axes=[1, 2, 3], keepdims=1),
+                helper.make_node("Add", ["mean", "dark"], ["margin"]),
+                helper.make_node("Sqrt", ["margin"], ["root"]),
+                helper.make_node("Div", ["root", "root"], ["gate"]),
+                helper.make_node("Mul", ["relative", "gate"], ["depth"]),
+            ],
+            "nan_when_dark",
+            [vi("image", f, [1, 3, 8, 8])],
+            [vi("depth", f, [1, 1, 8, 8])],
+            [const("three", np.float32(3.0)), const("dark", np.float32(1.5))],
+        ),
+        "nan_when_dark.onnx",
+    )
+
+
 def depth_frame(w, h):
     """u8 RGB frame, pixel (x, y) colour k = (3x + 5y + 50k + x*y // 64) % 256."""
     y, x = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
@@ -341,6 +369,7 @@ def main():
     depth_path = depth_model()
     landmark_path = landmark_model()
     bad_models()
+    nan_when_dark_model()
     references(depth_path, landmark_path)
     for name in sorted(os.listdir(HERE)):
         p = os.path.join(HERE, name)

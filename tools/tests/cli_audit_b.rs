@@ -87,6 +87,46 @@ fn a_model_that_is_nan_on_every_frame_is_refused_naming_it_and_writes_nothing() 
 }
 
 #[test]
+fn a_model_that_is_nan_on_some_frames_fails_those_frames_and_the_run_goes_on() {
+    // `nan_when_dark.onnx` is NaN on a frame sunk to black and finite otherwise; the
+    // underexposure event covers frames 2 and 3 (t = 0.133 and 0.2 s at 15 frames/s).
+    let dir = scratch("nan_some");
+    let model = fixture("nan_when_dark.onnx");
+    let extra = format!(
+        "\n[cues.onnx_depth]\nmodel = {model:?}\ninput_width = 8\ninput_height = 8\n\
+         [[artifacts]]\nkind = \"underexposure\"\nstart_s = 0.12\nduration_s = 0.13\n\
+         intensity = 1.0\n"
+    );
+    let text = tiny(&extra).replace("frames = 4", "frames = 6");
+    std::fs::write(dir.join("dark.toml"), text).expect("write");
+    let out = run_in(&dir, &["run", "dark.toml", "--out", "rx"]);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(0), "{err}");
+    assert!(
+        err.contains("2 with a cue error; first, frame 2: ") && err.contains("nan_when_dark.onnx"),
+        "{err}"
+    );
+    let read = |p: &str| std::fs::read_to_string(dir.join(p)).expect(p);
+    let metrics: serde_json::Value = serde_json::from_str(&read("rx/metrics.json")).expect("json");
+    assert_eq!(metrics["cue_errors"], serde_json::json!(2), "{metrics}");
+    assert!(
+        metrics["failed_frames"].as_u64().is_some_and(|n| n >= 2),
+        "{metrics}"
+    );
+    let first = metrics["first_cue_error"]
+        .as_str()
+        .expect("a first cue error");
+    assert!(first.starts_with("frame 2: "), "{first}");
+    // Every frame has an estimate: the failed ones hold the previous pose.
+    let est = read("rx/est.tum");
+    assert_eq!(
+        est.lines().filter(|l| !l.starts_with('#')).count(),
+        6,
+        "{est}"
+    );
+}
+
+#[test]
 fn a_ply_without_faces_and_a_file_for_the_folder_are_bad_input() {
     let dir = scratch("nofaces");
     let airway = bronchosim::airway::Airway::load(air7()).expect("air7 loads");
