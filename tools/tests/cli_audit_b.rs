@@ -294,6 +294,26 @@ fn run_flags_are_checked_and_named() {
     );
     assert_bad_input(&out, &["--depth-model", "missing.onnx"]);
     assert!(!dir.join("rx").exists());
+    // --depth-input sets the model's input size, as track's flag does.
+    let model = fixture("nan_when_dark.onnx");
+    let with_model = |extra: &[&str]| {
+        let mut args = vec!["run", "tiny.toml", "--out", "rx", "--depth-model", &model];
+        args.extend_from_slice(extra);
+        run_in(&dir, &args)
+    };
+    let out = with_model(&[]);
+    assert_bad_input(&out, &["--depth-model", "[1, 3, 8, 8]", "378"]);
+    let out = with_model(&["--depth-input", "16x8"]);
+    assert_bad_input(&out, &["--depth-model", "[1, 3, 8, 16]"]);
+    let out = run_in(
+        &dir,
+        &["run", "tiny.toml", "--out", "rx", "--depth-input", "8x8"],
+    );
+    assert_bad_input(&out, &["--depth-model"]);
+    assert!(!dir.join("rx").exists());
+    let out = with_model(&["--depth-input", "8x8"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(dir.join("rx/metrics.json").is_file());
 }
 
 #[test]

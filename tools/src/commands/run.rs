@@ -50,6 +50,11 @@ pub struct RunArgs {
     /// for `bundled:depth-inverse-square`, `disparity` for a model file. Needs --depth-model.
     #[arg(long, value_name = "KIND", value_parser = ["depth", "disparity"], requires = "depth_model")]
     pub depth_output: Option<String>,
+    /// Input size of --depth-model, WIDTHxHEIGHT pixels (frames are resized to it), in place
+    /// of the scenario's `[cues.onnx_depth] input_width` and `input_height`. Default: the
+    /// scenario's, or 378x378 when it has no `[cues.onnx_depth]`. Needs --depth-model.
+    #[arg(long, value_name = "WxH", value_parser = super::track::parse_size, requires = "depth_model")]
+    pub depth_input: Option<(u32, u32)>,
     /// Landmarks from this ONNX model on clips of frames instead of the scenario's landmark
     /// cue (needs `--landmark-names`).
     #[arg(long, value_name = "FILE", requires = "landmark_names")]
@@ -74,6 +79,14 @@ fn cli_path(p: &str) -> PathBuf {
 /// The flags of `run` that replace a scenario field, for messages: what the user typed is
 /// what the message names.
 fn flag_for_field(args: &RunArgs, field: &str) -> Option<&'static str> {
+    if args.depth_input.is_some()
+        && matches!(
+            field,
+            "cues.onnx_depth.input_width" | "cues.onnx_depth.input_height"
+        )
+    {
+        return Some("--depth-input");
+    }
     if args.depth_model.is_some() && field.starts_with("cues.onnx_depth") {
         return Some("--depth-model");
     }
@@ -158,6 +171,9 @@ pub fn run(args: &RunArgs) -> CliResult {
                 ..OnnxDepthParams::new(cli_path(model))
             });
         params.model = cli_path(model);
+        if let Some((width, height)) = args.depth_input {
+            (params.input_width, params.input_height) = (width, height);
+        }
     }
     if let (Some(model), Some(names)) = (&args.landmark_model, &args.landmark_names) {
         let params = scenario

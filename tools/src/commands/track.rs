@@ -91,7 +91,7 @@ pub enum DepthOutputArg {
 }
 
 /// Parses `WIDTHxHEIGHT` (each 1 to 4096).
-fn parse_size(text: &str) -> Result<(u32, u32), String> {
+pub(crate) fn parse_size(text: &str) -> Result<(u32, u32), String> {
     let bad =
         || format!("expected WIDTHxHEIGHT in pixels, each 1 to 4096 (e.g. 378x378), got {text:?}");
     let (w, h) = text.split_once(['x', 'X']).ok_or_else(bad)?;
