@@ -28,6 +28,17 @@ fn run_in(dir: &Path, args: &[&str]) -> Output {
         .expect("the binary runs")
 }
 
+/// A pose inside the trachea of `air7` (and of any adult airway the tests load).
+const POSE7: &str = "-8.7 -13.6 60 1 0 0 0";
+
+/// `bronchosim render --airway AIRWAY --pose POSE [EXTRA...] --out OUT` in `dir`.
+fn render_in(dir: &Path, airway: &str, pose: &str, extra: &[&str], out: &str) -> Output {
+    let mut args = vec!["render", "--airway", airway, "--pose", pose];
+    args.extend_from_slice(extra);
+    args.extend_from_slice(&["--out", out]);
+    run_in(dir, &args)
+}
+
 fn stderr(out: &Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
@@ -140,13 +151,7 @@ fn a_ply_without_faces_and_a_file_for_the_folder_are_bad_input() {
         bronchosim::airway::ply::encode(&mesh),
     )
     .expect("write");
-    let pose = "-8.7 -13.6 60 1 0 0 0";
-    let out = run_in(
-        &dir,
-        &[
-            "render", "--airway", "nofaces", "--pose", pose, "--out", "r1",
-        ],
-    );
+    let out = render_in(&dir, "nofaces", POSE7, &[], "r1");
     assert_bad_input(&out, &["nofaces/airway.ply", "element face 0"]);
     assert!(!dir.join("r1").exists());
     // `[airway] path` naming a file: generate says it must be a folder, exit 2.
@@ -180,36 +185,10 @@ fn camera_files_keep_the_scenario_limits_and_errors_name_file_and_flag() {
             serde_json::from_str(&good.to_json_string()).expect("json");
         json[field] = serde_json::json!(value);
         std::fs::write(dir.join(file), json.to_string()).expect("write");
-        let out = run_in(
-            &dir,
-            &[
-                "render",
-                "--airway",
-                &p7,
-                "--pose",
-                "-8.7 -13.6 60 1 0 0 0",
-                "--camera",
-                file,
-                "--out",
-                "r",
-            ],
-        );
+        let out = render_in(&dir, &p7, POSE7, &["--camera", file], "r");
         assert_bad_input(&out, &["--camera", &format!("`{field}`"), file]);
     }
-    let out = run_in(
-        &dir,
-        &[
-            "render",
-            "--airway",
-            &p7,
-            "--pose",
-            "-8.7 -13.6 60 1 0 0 0",
-            "--camera",
-            "nonexist.json",
-            "--out",
-            "r",
-        ],
-    );
+    let out = render_in(&dir, &p7, POSE7, &["--camera", "nonexist.json"], "r");
     assert_bad_input(
         &out,
         &["--camera", "cannot read camera file", "nonexist.json"],
@@ -240,18 +219,7 @@ fn duplicate_branch_names_and_bad_params_in_airway_json_are_refused() {
         std::fs::create_dir_all(&folder).expect("folder");
         std::fs::write(folder.join("airway.json"), text.replacen(from, to, 1)).expect("write");
         std::fs::copy(air7().join("airway.ply"), folder.join("airway.ply")).expect("copy");
-        let out = run_in(
-            &dir,
-            &[
-                "render",
-                "--airway",
-                name,
-                "--pose",
-                "-8.7 -13.6 60 1 0 0 0",
-                "--out",
-                "r",
-            ],
-        );
+        let out = render_in(&dir, name, POSE7, &[], "r");
         let mut all = needles.to_vec();
         let file = format!("{name}/airway.json");
         all.push(&file);
@@ -320,18 +288,7 @@ fn run_flags_are_checked_and_named() {
 fn a_pose_with_nan_says_which_value() {
     let dir = scratch("nan_pose");
     let p7 = air7().display().to_string();
-    let out = run_in(
-        &dir,
-        &[
-            "render",
-            "--airway",
-            &p7,
-            "--pose",
-            "-8.7 -13.6 NaN 1 0 0 0",
-            "--out",
-            "r",
-        ],
-    );
+    let out = render_in(&dir, &p7, "-8.7 -13.6 NaN 1 0 0 0", &[], "r");
     assert_bad_input(&out, &["--pose", "tz = NaN is not finite"]);
 }
 
@@ -363,12 +320,7 @@ fn the_render_help_example_renders() {
         .to_owned();
     let dir = scratch("help_example");
     let p7 = air7().display().to_string();
-    let out = run_in(
-        &dir,
-        &[
-            "render", "--airway", &p7, "--pose", &example, "--out", "frame",
-        ],
-    );
+    let out = render_in(&dir, &p7, &example, &[], "frame");
     assert!(out.status.success(), "{example}: {}", stderr(&out));
     assert!(dir.join("frame/rgb.png").is_file());
 }
@@ -402,22 +354,7 @@ fn scenarios_check_takes_bundled_names_and_checks_the_files_named() {
 fn render_sizes_follow_the_scenario_range() {
     let dir = scratch("sizes");
     let p7 = air7().display().to_string();
-    let out = run_in(
-        &dir,
-        &[
-            "render",
-            "--airway",
-            &p7,
-            "--pose",
-            "-8.7 -13.6 60 1 0 0 0",
-            "--width",
-            "8",
-            "--height",
-            "8",
-            "--out",
-            "r",
-        ],
-    );
+    let out = render_in(&dir, &p7, POSE7, &["--width", "8", "--height", "8"], "r");
     assert_bad_input(&out, &["--width", "16..=8192"]);
 }
 
@@ -529,6 +466,12 @@ fn run_flies_the_patient_asked_for_as_generate_makes_it() {
         &dir,
         &["run", "multi.toml", "--patient", "2", "--out", "r2"],
     );
-    assert_bad_input(&out, &["--patient 2", "2 patient(s)", "allowed: 0 to 1"]);
+    assert_bad_input(
+        &out,
+        &[
+            "--patient 2: the scenario `tiny` has 2 patient(s)",
+            "allowed: 0 to 1",
+        ],
+    );
     assert!(!dir.join("r2").exists(), "nothing is left behind");
 }

@@ -5,8 +5,8 @@
 //! and keeps their other children (the *cut*: the first boxes below the root that do not hold the
 //! eye, and the leaves that do), packed four to a [`WideNode`], nearest first. A ray then starts
 //! with a few predictable vector tests over that small array instead of a descent from the root,
-//! and reuses the cut's stack, so it pays no stack initialisation either. On the adult airway an
-//! eye in the trachea sits inside 5–9 boxes and the cut has 13–28 children (4–7 packed nodes).
+//! and reuses the cut's stack, so it pays no stack initialisation either. On the adult airway the
+//! cut of an eye in the trachea has 13–28 children (4–7 packed nodes).
 //!
 //! The answer is the root traversal's bit for bit. Every leaf the root traversal can reach is a
 //! cut leaf or lies in a cut box; each cut box gets the slab test it would get there; skipping the

@@ -106,7 +106,14 @@ fn flag_error(args: &RunArgs, e: RunError) -> CliError {
         anyhow::anyhow!("{flag} (in place of the scenario's `{field}`): {message}")
     };
     let error = match &e {
-        RunError::Patient { .. } => anyhow::anyhow!("--patient {}: {e}", args.patient),
+        RunError::Patient { patient, .. } => {
+            // The message starts with the patient; the flag takes its place.
+            let text = e.to_string();
+            let rest = text
+                .strip_prefix(&format!("patient {patient}: "))
+                .unwrap_or(&text);
+            anyhow::anyhow!("--patient {patient}: {rest}")
+        }
         RunError::Scenario(p) => match flag_for_field(args, p.field()) {
             Some(flag) => {
                 let message = match p {
