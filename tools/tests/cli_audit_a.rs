@@ -363,10 +363,27 @@ fn eval_rejects_repeated_stamps_on_either_side() {
     let out = run(&dir, &["eval", "--gt", "dup.tum", "--est", "gt.tum"]);
     assert_bad_input(
         &out,
-        &["--gt dup.tum", "line 2", "t = 0 s does not come after"],
+        &["--gt dup.tum, line 2: ", "t = 0 s does not come after"],
     );
+    assert_names_file_once(&out, "dup.tum");
     let out = run(&dir, &["eval", "--gt", "gt.tum", "--est", "dup.tum"]);
-    assert_bad_input(&out, &["--est dup.tum", "line 2", "increase strictly"]);
+    assert_bad_input(&out, &["--est dup.tum, line 2: ", "increase strictly"]);
+    assert_names_file_once(&out, "dup.tum");
+}
+
+#[test]
+fn eval_names_a_missing_file_once() {
+    let dir = scratch("eval_missing");
+    fs::write(dir.join("gt.tum"), GT).expect("write");
+    let out = run(&dir, &["eval", "--gt", "gt.tum", "--est", "gone.tum"]);
+    assert_bad_input(&out, &["--est gone.tum: "]);
+    assert_names_file_once(&out, "gone.tum");
+}
+
+/// The flag names the file; the message does not repeat it.
+fn assert_names_file_once(out: &Output, file: &str) {
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.matches(file).count(), 1, "{err}");
 }
 
 #[test]
@@ -383,6 +400,7 @@ fn eval_names_the_bad_value_and_why() {
     ] {
         fs::write(dir.join("est.tum"), text).expect("write");
         let out = run(&dir, &["eval", "--gt", "gt.tum", "--est", "est.tum"]);
-        assert_bad_input(&out, &["--est est.tum", "line 1", why]);
+        assert_bad_input(&out, &["--est est.tum, line 1: ", why]);
+        assert_names_file_once(&out, "est.tum");
     }
 }

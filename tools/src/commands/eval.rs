@@ -1,9 +1,9 @@
 //! `bronchosim eval`: ATE, SR-5 and SR-10 of an estimated trajectory against the truth.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
-use bronchosim::pose::read_tum;
+use bronchosim::pose::{PoseError, StampedPose, read_tum};
 use bronchosim_tracker::metrics::{TrajectoryMetrics, frame_errors};
 use clap::Args;
 
@@ -23,14 +23,24 @@ pub struct EvalArgs {
     pub json: bool,
 }
 
+/// Reads the trajectory a flag names; the error starts with the flag and its file, once.
+fn read_flag(flag: &str, path: &Path) -> anyhow::Result<Vec<StampedPose>> {
+    read_tum(path).map_err(|e| {
+        let named = format!("{flag} {}", path.display());
+        match e {
+            PoseError::TumLine { line, reason, .. } => {
+                anyhow::anyhow!("{named}, line {line}: {reason}")
+            }
+            PoseError::Io { source, .. } => anyhow::anyhow!("{named}: {source}"),
+            other => anyhow::anyhow!("{named}: {other}"),
+        }
+    })
+}
+
 /// Runs `bronchosim eval`.
 pub fn run(args: &EvalArgs) -> CliResult {
-    let gt = read_tum(&args.gt)
-        .with_context(|| format!("--gt {}", args.gt.display()))
-        .bad_input()?;
-    let est = read_tum(&args.est)
-        .with_context(|| format!("--est {}", args.est.display()))
-        .bad_input()?;
+    let gt = read_flag("--gt", &args.gt).bad_input()?;
+    let est = read_flag("--est", &args.est).bad_input()?;
     let errors = frame_errors(&gt, &est);
     let metrics = TrajectoryMetrics::from_errors(&errors)
         .with_context(|| {
