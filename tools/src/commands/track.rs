@@ -47,7 +47,7 @@ pub struct TrackArgs {
     /// models) or `depth` (affine in depth). Default: `depth` for `bundled:depth-inverse-square`,
     /// `disparity` for a model file. The wrong kind anti-correlates cue and render, and every
     /// frame fails.
-    #[arg(long, value_enum)]
+    #[arg(long, value_name = "KIND", value_enum)]
     pub depth_output: Option<DepthOutputArg>,
     /// Landmark network, ONNX: one input, a clip f32 [1, T, 3, H, W] of the last T frames (or
     /// [1, 3, H, W] with --landmark-clip-len 1), one output [1, N, 3] or [N, 3]: per branch a
