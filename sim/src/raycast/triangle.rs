@@ -3,15 +3,22 @@
 use glam::Vec3;
 
 /// A ray prepared for the watertight test of Woop, Benthin and Wald (2013), "Watertight
-/// Ray/Triangle Intersection", JCGT 2(1): the axis permutation and shear that map the ray to +z.
+/// Ray/Triangle Intersection", JCGT 2(1): its origin and the [`RayShear`] of its direction.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct WatertightRay {
+    pub origin: Vec3,
+    shear: RayShear,
+}
+
+/// The axis permutation and shear that map a ray direction to +z, for corners given relative to
+/// the ray's origin: the part of a [`WatertightRay`] that differs between the rays of one eye.
 ///
 /// The permutation and shear are stored as three row vectors so a corner transforms with three
 /// dot products and no data-dependent indexing: row 0 is `e_kx − Sx·e_kz`, row 1 `e_ky − Sy·e_kz`,
 /// row 2 `Sz·e_kz`. The zero entries add exact zeros, so every coordinate rounds exactly as the
 /// paper's `A[kx] − Sx·A[kz]` does, and shared edges stay watertight.
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct WatertightRay {
-    pub origin: Vec3,
+pub(crate) struct RayShear {
     row_x: Vec3,
     row_y: Vec3,
     row_z: Vec3,
@@ -26,48 +33,22 @@ pub(crate) struct TriangleHit {
     pub v: f32,
 }
 
-fn axis(k: usize) -> Vec3 {
-    match k {
-        0 => Vec3::X,
-        1 => Vec3::Y,
-        _ => Vec3::Z,
-    }
-}
-
 impl WatertightRay {
     /// A ray that is never intersected (fills unused packet slots).
     pub const PLACEHOLDER: WatertightRay = WatertightRay {
         origin: Vec3::ZERO,
-        row_x: Vec3::ZERO,
-        row_y: Vec3::ZERO,
-        row_z: Vec3::ZERO,
+        shear: RayShear {
+            row_x: Vec3::ZERO,
+            row_y: Vec3::ZERO,
+            row_z: Vec3::ZERO,
+        },
     };
 
     /// Prepares `origin + t·dir`; `dir` need not be unit length but must not be zero.
     pub fn new(origin: Vec3, dir: Vec3) -> Self {
-        let a = dir.abs();
-        // kz: the dimension where the direction is largest.
-        let kz = if a.x >= a.y && a.x >= a.z {
-            0
-        } else if a.y >= a.z {
-            1
-        } else {
-            2
-        };
-        let mut kx = (kz + 1) % 3;
-        let mut ky = (kx + 1) % 3;
-        // Swap to keep the winding (and so the sign of the determinant) consistent.
-        if dir[kz] < 0.0 {
-            std::mem::swap(&mut kx, &mut ky);
-        }
-        let sx = dir[kx] / dir[kz];
-        let sy = dir[ky] / dir[kz];
-        let sz = 1.0 / dir[kz];
         Self {
             origin,
-            row_x: axis(kx) - axis(kz) * sx,
-            row_y: axis(ky) - axis(kz) * sy,
-            row_z: axis(kz) * sz,
+            shear: RayShear::new(dir),
         }
     }
 
@@ -84,9 +65,66 @@ impl WatertightRay {
         t_min: f32,
         t_max: f32,
     ) -> Option<TriangleHit> {
-        let a = a - self.origin;
-        let b = b - self.origin;
-        let c = c - self.origin;
+        let o = self.origin;
+        self.shear.intersect(a - o, b - o, c - o, t_min, t_max)
+    }
+}
+
+impl RayShear {
+    /// Prepares the direction `dir`; it need not be unit length but must not be zero.
+    pub fn new(dir: Vec3) -> Self {
+        let a = dir.abs();
+        let d = dir.to_array();
+        // kz: the dimension where the direction is largest; kx and ky follow it cyclically.
+        let kz = if a.x >= a.y && a.x >= a.z {
+            0
+        } else if a.y >= a.z {
+            1
+        } else {
+            2
+        };
+        let (mut kx, mut ky) = [(1, 2), (2, 0), (0, 1)][kz];
+        // Swap to keep the winding (and so the sign of the determinant) consistent.
+        if d[kz] < 0.0 {
+            std::mem::swap(&mut kx, &mut ky);
+        }
+        let sx = d[kx] / d[kz];
+        let sy = d[ky] / d[kz];
+        let sz = 1.0 / d[kz];
+        // Each entry is the matrix form's `e_k − S·e_kz` (or `Sz·e_kz`) written out, operation for
+        // operation, so that zeros keep their signs and a NaN shear spreads as it did: no axis
+        // vectors are built, which made this a fifth of a rasterised frame's cost.
+        let mut row_x = [0.0; 3];
+        let mut row_y = [0.0; 3];
+        let mut row_z = [0.0; 3];
+        row_x[kx] = 1.0 - 0.0 * sx;
+        row_x[ky] = 0.0 - 0.0 * sx;
+        row_x[kz] = 0.0 - sx;
+        row_y[kx] = 0.0 - 0.0 * sy;
+        row_y[ky] = 1.0 - 0.0 * sy;
+        row_y[kz] = 0.0 - sy;
+        row_z[kx] = 0.0 * sz;
+        row_z[ky] = 0.0 * sz;
+        row_z[kz] = sz;
+        Self {
+            row_x: Vec3::from_array(row_x),
+            row_y: Vec3::from_array(row_y),
+            row_z: Vec3::from_array(row_z),
+        }
+    }
+
+    /// [`WatertightRay::intersect`] with the corners already relative to the ray's origin
+    /// (`corner − origin`, rounded as that method rounds it), so that the rays of one eye can
+    /// share them.
+    #[inline(always)]
+    pub fn intersect(
+        &self,
+        a: Vec3,
+        b: Vec3,
+        c: Vec3,
+        t_min: f32,
+        t_max: f32,
+    ) -> Option<TriangleHit> {
         let ax = self.row_x.dot(a);
         let ay = self.row_y.dot(a);
         let bx = self.row_x.dot(b);
@@ -241,5 +279,71 @@ mod tests {
         assert!((on_edge - Vec3::new(0.5, 0.5, 0.0)).length() < 1e-6);
         let degenerate = closest_point_on_triangle(Vec3::new(2.0, 1.0, 0.0), a, b, b);
         assert!((degenerate - b).length() < 1e-6);
+    }
+
+    /// The paper's form: the permutation and shear as a matrix of axis vectors.
+    fn matrix_form(dir: Vec3) -> [Vec3; 3] {
+        let axis = |k: usize| [Vec3::X, Vec3::Y, Vec3::Z][k];
+        let a = dir.abs();
+        let kz = if a.x >= a.y && a.x >= a.z {
+            0
+        } else if a.y >= a.z {
+            1
+        } else {
+            2
+        };
+        let (mut kx, mut ky) = ((kz + 1) % 3, (kz + 2) % 3);
+        if dir[kz] < 0.0 {
+            std::mem::swap(&mut kx, &mut ky);
+        }
+        let (sx, sy, sz) = (dir[kx] / dir[kz], dir[ky] / dir[kz], 1.0 / dir[kz]);
+        [
+            axis(kx) - axis(kz) * sx,
+            axis(ky) - axis(kz) * sy,
+            axis(kz) * sz,
+        ]
+    }
+
+    /// The written-out rows are the matrix form's bit for bit, signed zeros, NaN, infinities and
+    /// subnormal directions included, so every hit stays what it was.
+    #[test]
+    fn rows_equal_the_matrix_form_bit_for_bit() {
+        let values = [
+            0.0f32,
+            -0.0,
+            1.0,
+            -1.0,
+            0.5,
+            -0.75,
+            1e-30,
+            1e-40,
+            -1e-40,
+            f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+        ];
+        let mut dirs = Vec::new();
+        for &x in &values {
+            for &y in &values {
+                for &z in &values {
+                    dirs.push(Vec3::new(x, y, z));
+                }
+            }
+        }
+        dirs.extend((0..4096).map(|i| {
+            let a = i as f32 * 0.01;
+            Vec3::new(a.sin(), (1.7 * a).cos(), (0.3 * a).sin() - 0.2)
+        }));
+        let bits = |v: Vec3| v.to_array().map(f32::to_bits);
+        for d in dirs {
+            let shear = RayShear::new(d);
+            let want = matrix_form(d);
+            for (got, want) in [shear.row_x, shear.row_y, shear.row_z]
+                .into_iter()
+                .zip(want)
+            {
+                assert_eq!(bits(got), bits(want), "direction {d:?}");
+            }
+        }
     }
 }
