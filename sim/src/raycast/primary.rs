@@ -20,7 +20,7 @@ use glam::{Mat3, Vec3};
 use rayon::prelude::*;
 use wide::f32x4;
 
-use super::triangle::WatertightRay;
+use super::triangle::RayShear;
 use super::{Bvh, BvhNode, EyeCut, Hit, STACK};
 
 /// Unit rays with a smaller camera-frame z (more than ≈ 75° off axis) stay out of the grid: their
@@ -45,6 +45,12 @@ const MAX_TEST_CELLS: usize = 64;
 
 /// Most grid cells; a finer grid would cost more memory than it saves.
 const MAX_CELLS: usize = 1 << 22;
+
+/// [`PrimaryGrid::pixel_slot`] of a pixel outside the grid.
+const NO_SLOT: u32 = u32::MAX;
+
+/// Pixels per task when the hits are gathered from strip order into pixel order.
+const GATHER_CHUNK: usize = 4096;
 
 /// Where a frame's rays start and where they may hit: the eye, the camera's orientation and the
 /// camera-z clip planes.
@@ -110,9 +116,13 @@ pub struct PrimaryGrid {
     inv_cell: f32,
     rows: usize,
     strips: Vec<Strip>,
-    /// Slot `s` of strip order: pixel, unit camera ray and pinhole coordinates.
-    slot_pixel: Vec<u32>,
+    /// Pixel `i`'s slot in strip order ([`NO_SLOT`]: the pixel is not in the grid).
+    pixel_slot: Vec<u32>,
+    /// Slot `s`'s unit camera ray and pinhole coordinates.
     slot_dir: Vec<Vec3>,
+    /// `1 / z` of slot `s`'s ray, as the single-ray path computes it (a pose's clip range in
+    /// ray parameter is then one product a slot).
+    slot_inv_z: Vec<f32>,
     slot_xn: Vec<f32>,
     slot_yn: Vec<f32>,
     /// Pixels with a ray but outside the grid: cast one by one.
@@ -257,7 +267,7 @@ impl PrimaryGrid {
             start[k + 1] += start[k];
         }
         let mut fill: Vec<u32> = start[..base].to_vec();
-        let mut slot_pixel = vec![0u32; total];
+        let mut pixel_slot = vec![NO_SLOT; dirs_camera.len()];
         let mut slot_dir = vec![Vec3::ZERO; total];
         let mut slot_xn = vec![0f32; total];
         let mut slot_yn = vec![0f32; total];
@@ -267,7 +277,7 @@ impl PrimaryGrid {
             let k = order_of(c, r);
             let s = fill[k] as usize;
             fill[k] += 1;
-            slot_pixel[s] = i as u32;
+            pixel_slot[i] = s as u32;
             slot_dir[s] = d;
             slot_xn[s] = x;
             slot_yn[s] = y;
@@ -295,7 +305,8 @@ impl PrimaryGrid {
             inv_cell,
             rows,
             strips,
-            slot_pixel,
+            pixel_slot,
+            slot_inv_z: slot_dir.iter().map(|d| 1.0 / d.z).collect(),
             slot_dir,
             slot_xn,
             slot_yn,
@@ -400,7 +411,8 @@ impl Frustum {
 
 /// One strip's per-frame state, in its slots' order.
 struct StripState {
-    rays: Vec<WatertightRay>,
+    /// The slots' rays, all from the eye: their shears, with corners taken relative to the eye.
+    rays: Vec<RayShear>,
     t_min: Vec<f32>,
     best_t: Vec<f32>,
     /// Hit triangle (`u32::MAX`: none yet) and its barycentrics.
@@ -456,25 +468,50 @@ impl Bvh {
             z_far: eye.far_mm * (1.0 + 1e-4) + eps_mm,
             eps_mm,
         };
-        hits[..n].fill(None);
-        let results: Vec<StripState> = grid
-            .strips
-            .par_iter()
-            .map(|strip| self.rasterise_strip(grid, strip, &frustum))
-            .collect();
-        for (strip, state) in grid.strips.iter().zip(&results) {
-            for (k, slot) in strip.slot_range().enumerate() {
-                let (triangle, u, v) = state.best[k];
+        // Each strip writes the hits of its own slots, in strip order...
+        let mut slot_hits: Vec<Option<Hit>> = vec![None; grid.slot_dir.len()];
+        let mut jobs: Vec<(usize, &Strip, &mut [Option<Hit>])> =
+            Vec::with_capacity(grid.strips.len());
+        let mut rest = slot_hits.as_mut_slice();
+        for (index, strip) in grid.strips.iter().enumerate() {
+            let (out, tail) = rest.split_at_mut(strip.slot_range().len());
+            jobs.push((index, strip, out));
+            rest = tail;
+        }
+        // ...and the strips are handed out from the middle outwards: the middle ones see the
+        // distal lumens, with many small triangles, and cost up to 2.7 times the edge ones, so
+        // with the costly ones first the threads finish within a short edge strip of each other.
+        // The order changes no hit.
+        let mid = (jobs.len() as f32 - 1.0) / 2.0;
+        jobs.sort_by(|a, b| {
+            (a.0 as f32 - mid)
+                .abs()
+                .total_cmp(&(b.0 as f32 - mid).abs())
+        });
+        jobs.into_iter().par_bridge().for_each(|(_, strip, out)| {
+            let state = self.rasterise_strip(grid, strip, &frustum);
+            for ((hit, &(triangle, u, v)), &t_mm) in
+                out.iter_mut().zip(&state.best).zip(&state.best_t)
+            {
                 if triangle != u32::MAX {
-                    hits[grid.slot_pixel[slot] as usize] = Some(Hit {
-                        t_mm: state.best_t[k],
+                    *hit = Some(Hit {
+                        t_mm,
                         triangle,
                         u,
                         v,
                     });
                 }
             }
-        }
+        });
+        // ...then every pixel gathers its slot's hit, in parallel too.
+        hits[..n]
+            .par_chunks_mut(GATHER_CHUNK)
+            .zip(grid.pixel_slot.par_chunks(GATHER_CHUNK))
+            .for_each(|(hit_chunk, slot_chunk)| {
+                for (hit, &slot) in hit_chunk.iter_mut().zip(slot_chunk) {
+                    *hit = slot_hits.get(slot as usize).copied().flatten();
+                }
+            });
         if !grid.loose.is_empty() {
             let mut cut = self.eye_cut(eye.origin_mm);
             for &i in &grid.loose {
@@ -487,16 +524,14 @@ impl Bvh {
     fn rasterise_strip(&self, grid: &PrimaryGrid, strip: &Strip, view: &Frustum) -> StripState {
         let range = strip.slot_range();
         let dirs = &grid.slot_dir[range.clone()];
+        let inv_z = &grid.slot_inv_z[range.clone()];
         let mut state = StripState {
             rays: dirs
                 .iter()
-                .map(|&d| WatertightRay::new(view.eye.origin_mm, view.eye.world_from_camera * d))
+                .map(|&d| RayShear::new(view.eye.world_from_camera * d))
                 .collect(),
-            t_min: dirs
-                .iter()
-                .map(|d| view.eye.near_mm * (1.0 / d.z))
-                .collect(),
-            best_t: dirs.iter().map(|d| view.eye.far_mm * (1.0 / d.z)).collect(),
+            t_min: inv_z.iter().map(|&i| view.eye.near_mm * i).collect(),
+            best_t: inv_z.iter().map(|&i| view.eye.far_mm * i).collect(),
             best: vec![(u32::MAX, 0.0, 0.0); dirs.len()],
             z: vec![f32::INFINITY; dirs.len()],
             block_far: vec![f32::INFINITY; strip.block_cols * strip.block_rows],
@@ -684,12 +719,11 @@ fn rasterise_triangle(
     tri: &super::BvhTriangle,
 ) {
     let (a, b, c) = super::corners(tri);
+    // Relative to the eye once, for the projection and for every pixel's ray test.
+    let o = view.eye.origin_mm;
+    let (a, b, c) = (a - o, b - o, c - o);
     let m = view.camera_from_world;
-    let p = [
-        m * (a - view.eye.origin_mm),
-        m * (b - view.eye.origin_mm),
-        m * (c - view.eye.origin_mm),
-    ];
+    let p = [m * a, m * b, m * c];
     let e = view.eps_mm;
     let z_lo = p[0].z.min(p[1].z).min(p[2].z) - e;
     let z_hi = p[0].z.max(p[1].z).max(p[2].z) + e;
