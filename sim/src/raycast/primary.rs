@@ -28,9 +28,12 @@ use super::{Bvh, BvhNode, EyeCut, Hit, STACK};
 /// cast one by one.
 pub const MIN_GRID_Z: f32 = 0.25;
 
-/// Vertical strips of the grid that are rasterised on their own (in parallel). A fixed count,
-/// so that the work does not depend on the thread count (the result would not either).
-const STRIPS: usize = 8;
+/// Vertical strips of the grid per thread of the rayon pool that builds it; each strip is
+/// rasterised on its own, in parallel. Every strip walks the top of the tree again, so fewer is
+/// less work, but three a thread, handed out costliest first, keep the threads equally busy
+/// (on 2 threads 6 strips beat 4 and 8; `docs/benchmarks.md`, "Session 20"). The hits do not
+/// depend on the count.
+const STRIPS_PER_THREAD: usize = 3;
 
 /// Side of a z-test block, in cells.
 const BLOCK: usize = 8;
@@ -167,7 +170,7 @@ fn median(values: &mut [f32]) -> f32 {
 
 impl PrimaryGrid {
     /// Bins a camera's unit pixel rays (`width` per row, camera frame; a zero, NaN or backward
-    /// ray means the pixel sees nothing).
+    /// ray means the pixel sees nothing) into strips sized for the current rayon pool.
     pub fn new(dirs_camera: &[Vec3], width: usize) -> PrimaryGrid {
         let width = width.max(1);
         let pinholes: Vec<Option<(f32, f32)>> = dirs_camera
@@ -227,6 +230,7 @@ impl PrimaryGrid {
         };
 
         // Strips of about equal pixel counts.
+        let strips = STRIPS_PER_THREAD * rayon::current_num_threads().max(1);
         let mut per_col = vec![0usize; cols];
         for &(x, y) in pinholes.iter().flatten() {
             per_col[cell_of(x, y).0] += 1;
@@ -237,7 +241,7 @@ impl PrimaryGrid {
         for (c, &n) in per_col.iter().enumerate() {
             seen += n;
             let next = bounds.len();
-            if next < STRIPS && seen * STRIPS >= next * total && c + 1 < cols {
+            if next < strips && seen * strips >= next * total && c + 1 < cols {
                 bounds.push(c + 1);
             }
         }
@@ -317,6 +321,12 @@ impl PrimaryGrid {
     /// Pixels in the frame (the length [`Bvh::primary_hits`] fills).
     pub fn pixel_count(&self) -> usize {
         self.dirs_camera.len()
+    }
+
+    /// Strips the frame is rasterised in (three per thread of the pool that built the grid,
+    /// fewer when the grid has fewer columns).
+    pub fn strip_count(&self) -> usize {
+        self.strips.len()
     }
 
     /// Pixels with a ray that is cast one by one (more than [`MIN_GRID_Z`] off axis).

@@ -681,3 +681,52 @@ fn an_eye_cut_of_a_non_finite_eye_is_unusable_and_hits_nothing() {
         assert_eq!(bvh.intersect_from_eye(&mut cut, Vec3::Z, 0.0, 1e4), None);
     }
 }
+
+/// The grid's strip count follows the pool that builds it (three a thread); the hits do not,
+/// whether the grid is used in its own pool or another.
+#[test]
+fn primary_hits_do_not_depend_on_the_strip_count() {
+    let (mesh, bvh) = grown_mesh();
+    let camera = crate::camera::Camera::default_bronchoscope()
+        .scaled(96, 96)
+        .expect("scales");
+    let rays = crate::camera::RayTable::new(&camera);
+    let pool = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("a pool")
+    };
+    let grids: Vec<PrimaryGrid> = [1, 3, 8]
+        .into_iter()
+        .map(|t| pool(t).install(|| PrimaryGrid::new(&rays.dirs_camera, 96)))
+        .collect();
+    let counts: Vec<usize> = grids.iter().map(PrimaryGrid::strip_count).collect();
+    assert_eq!(counts, [3, 9, 24]);
+    let mut rng = seed::stream(1, "test.raycast.primary_strips", 0);
+    let mut seeing = 0;
+    for i in 0..6 {
+        let view = PrimaryView {
+            origin_mm: parity_origin(mesh, bvh, &mut rng, i),
+            world_from_camera: glam::Mat3::from_quat(glam::Quat::from_axis_angle(
+                random_unit(&mut rng),
+                rng.random_range(0.0..6.2),
+            )),
+            near_mm: camera.near_mm as f32,
+            far_mm: camera.far_mm as f32,
+        };
+        let mut want = vec![None; grids[0].pixel_count()];
+        pool(1).install(|| bvh.primary_hits(&grids[0], &view, &mut want));
+        seeing += usize::from(want.iter().any(Option::is_some));
+        for (grid, threads) in grids.iter().zip([2, 1, 4]) {
+            let mut got = vec![None; grid.pixel_count()];
+            pool(threads).install(|| bvh.primary_hits(grid, &view, &mut got));
+            assert_eq!(
+                got,
+                want,
+                "pose {i}, {} strips on {threads} threads",
+                grid.strip_count()
+            );
+        }
+    }
+}
