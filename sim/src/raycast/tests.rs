@@ -729,4 +729,5 @@ fn primary_hits_do_not_depend_on_the_strip_count() {
             );
         }
     }
+    assert!(seeing >= 3, "only {seeing} of 6 poses see the wall");
 }
