@@ -121,11 +121,12 @@ pub struct PrimaryGrid {
     strips: Vec<Strip>,
     /// Pixel `i`'s slot in strip order ([`NO_SLOT`]: the pixel is not in the grid).
     pixel_slot: Vec<u32>,
-    /// Slot `s`'s unit camera ray and pinhole coordinates.
+    /// Slot `s`'s unit camera ray.
     slot_dir: Vec<Vec3>,
     /// `1 / z` of slot `s`'s ray, as the single-ray path computes it (a pose's clip range in
     /// ray parameter is then one product a slot).
     slot_inv_z: Vec<f32>,
+    /// Slot `s`'s pinhole coordinates `(x/z, y/z)`.
     slot_xn: Vec<f32>,
     slot_yn: Vec<f32>,
     /// Pixels with a ray but outside the grid: cast one by one.
