@@ -493,12 +493,8 @@ impl Bvh {
         // distal lumens, with many small triangles, and cost up to 2.7 times the edge ones, so
         // with the costly ones first the threads finish within a short edge strip of each other.
         // The order changes no hit.
-        let mid = (jobs.len() as f32 - 1.0) / 2.0;
-        jobs.sort_by(|a, b| {
-            (a.0 as f32 - mid)
-                .abs()
-                .total_cmp(&(b.0 as f32 - mid).abs())
-        });
+        let last = jobs.len().saturating_sub(1);
+        jobs.sort_by_key(|&(index, ..)| (2 * index).abs_diff(last));
         jobs.into_iter().par_bridge().for_each(|(_, strip, out)| {
             let state = self.rasterise_strip(grid, strip, &frustum);
             for ((hit, &(triangle, u, v)), &t_mm) in
