@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 use bronchosim::dataset::{FrameRecord, Manifest, PARTIAL_DIR, Shard, contact_sheet, merge};
 use bronchosim_scenarios::Scenario;
 use bronchosim_scenarios::generate::{GenerateOptions, generate};
+use bronchosim_scenarios::render::SubframeSource;
 
 use crate::fixtures::{bubble_window, files, generation_scenario};
 
@@ -183,7 +184,15 @@ fn an_odd_exposure_takes_the_clean_frame_as_its_middle_sub_frame() {
             .render(&world, &[pose], Channels::ALL)
             .expect("clean")
             .remove(0);
-        let got = accumulate_exposure(&world, &renderer, &clean, &pose, &subposes).expect("blur");
+        let got = accumulate_exposure(
+            &world,
+            &renderer,
+            &clean,
+            &pose,
+            &subposes,
+            SubframeSource::Render,
+        )
+        .expect("blur");
         // Every sub-frame rendered, the middle one too.
         let all: Vec<Vec<u8>> = renderer
             .render(&world, &subposes, Channels::ALL)
@@ -198,6 +207,72 @@ fn an_odd_exposure_takes_the_clean_frame_as_its_middle_sub_frame() {
         let sharp: Vec<u8> = clean.rgb.iter().flatten().copied().collect();
         assert_ne!(got, sharp, "{subframes} sub-frames");
     }
+}
+
+/// The two ways of making sub-frames give the same dataset but for the blurred colour: the
+/// clean frames, depth, normals, ids, blur lengths and degraded flags are byte for byte the
+/// same, and the delivered frames differ by little.
+#[test]
+fn warped_and_rendered_sub_frames_differ_only_in_the_blurred_colour() {
+    let warp = scenario(12);
+    assert_eq!(
+        warp.render.subframe_source,
+        SubframeSource::Warp,
+        "the default"
+    );
+    let text = generation_scenario(12).replace(
+        "subframes = 3\n",
+        "subframes = 3\nsubframe_source = \"render\"\n",
+    );
+    let render = bronchosim_scenarios::from_str(&text, "fixture.toml").expect("fixture");
+    assert_eq!(render.render.subframe_source, SubframeSource::Render);
+    let root = tempfile::tempdir().expect("tempdir");
+    let (a, b) = (root.path().join("warp"), root.path().join("render"));
+    run(&warp, &a, &GenerateOptions::default());
+    run(&render, &b, &GenerateOptions::default());
+    let (fa, fb) = (files(&a), files(&b));
+    assert_eq!(fa.len(), fb.len());
+    let mut worst_mean = 0.0f64;
+    for ((name, x), (other, y)) in fa.iter().zip(&fb) {
+        assert_eq!(name, other);
+        if name.starts_with("rgb/") {
+            let decode = |bytes: &[u8]| {
+                image::load_from_memory(bytes)
+                    .expect("png")
+                    .into_rgb8()
+                    .into_raw()
+            };
+            let (x, y) = (decode(x), decode(y));
+            let mean = x
+                .iter()
+                .zip(&y)
+                .map(|(p, q)| f64::from(p.abs_diff(*q)))
+                .sum::<f64>()
+                / x.len() as f64;
+            worst_mean = worst_mean.max(mean);
+        } else if ["clean/", "depth/", "normals/", "ids/"]
+            .iter()
+            .any(|dir| name.starts_with(dir))
+        {
+            assert!(x == y, "{name} differs");
+        }
+    }
+    // Measured 1.27/255 on the worst frame (the full-interval motion blur at 64×64).
+    assert!(
+        worst_mean < 2.0,
+        "a frame's colour differs by {worst_mean:.2}/255 on average"
+    );
+    let records = |dir: &Path| -> Vec<(f32, bool)> {
+        std::fs::read_to_string(dir.join("frames.jsonl"))
+            .expect("frames.jsonl")
+            .lines()
+            .map(|l| {
+                let r: FrameRecord = serde_json::from_str(l).expect("record");
+                (r.blur_px, r.degraded)
+            })
+            .collect()
+    };
+    assert_eq!(records(&a), records(&b));
 }
 
 /// Set by the parent test to make this test binary's child run the job it will kill.

@@ -31,7 +31,7 @@ use serde::{Deserialize, Serialize};
 use crate::output::{DepthFormat, NormalsFormat, OutputFile};
 use crate::render::{Backend, Channel};
 use crate::simulate::{
-    PatientWorld, Renderer, SimulateError, StageTimes, patient_seed, simulate_frame,
+    Exposure, PatientWorld, Renderer, SimulateError, StageTimes, patient_seed, simulate_frame,
 };
 use crate::{Problem, Scenario};
 
@@ -100,6 +100,10 @@ pub struct GenerateSummary {
     pub manifest: Manifest,
     /// CPU time per stage, summed over the frames this run made (not the resumed ones).
     pub times: StageTimes,
+    /// Wall-clock seconds of the frame loops alone: rendering, artifacts, encoding and writing
+    /// the frames, without building the airways or writing the shared files and the manifest.
+    /// New frames over this is the pipeline's steady rate, which a long dataset approaches.
+    pub frames_s: f64,
 }
 
 /// Why a generation job failed. [`GenerateError::is_bad_input`] separates the user's mistakes
@@ -235,8 +239,7 @@ impl FrameWriter<'_> {
             world,
             renderer,
             index,
-            render.shutter_s,
-            render.subframes,
+            &Exposure::of(render),
             &self.thresholds,
         )?;
         let record = FrameRecord {
@@ -577,6 +580,7 @@ pub fn generate(
                 fallback: None,
                 manifest: *manifest,
                 times: StageTimes::default(),
+                frames_s: 0.0,
             });
         }
     };
@@ -671,6 +675,7 @@ fn write_dataset(plan: Plan<'_>) -> Result<GenerateSummary, GenerateError> {
     let mut fallback = None;
     let done = AtomicUsize::new(0);
     let mut times = StageTimes::default();
+    let mut frames_s = 0.0;
     for &p in &owned_patients {
         let world = match first.take() {
             Some(w) => w,
@@ -719,6 +724,7 @@ fn write_dataset(plan: Plan<'_>) -> Result<GenerateSummary, GenerateError> {
             thresholds,
         };
         let total_now = total_frames;
+        let frames_clock = std::time::Instant::now();
         let patient_times: Vec<StageTimes> = todo
             .par_iter()
             .map(|&i| -> Result<StageTimes, GenerateError> {
@@ -742,6 +748,7 @@ fn write_dataset(plan: Plan<'_>) -> Result<GenerateSummary, GenerateError> {
                 Ok(t)
             })
             .collect::<Result<_, _>>()?;
+        frames_s += frames_clock.elapsed().as_secs_f64();
         for t in &patient_times {
             times.add(t);
         }
@@ -798,6 +805,7 @@ fn write_dataset(plan: Plan<'_>) -> Result<GenerateSummary, GenerateError> {
         fallback,
         manifest,
         times,
+        frames_s,
     })
 }
 

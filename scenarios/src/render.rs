@@ -45,6 +45,18 @@ impl Channel {
     ];
 }
 
+/// How the exposure's sub-frames are made (see `scenarios/README.md`, `[render]`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SubframeSource {
+    /// The clean frame reprojected through its own depth to each sub-frame pose
+    /// (`bronchosim::artifacts::warp_exposure`): no render per sub-frame.
+    #[default]
+    Warp,
+    /// Every sub-frame rendered at its pose: exact parallax and lighting, one render each.
+    Render,
+}
+
 fn all_channels() -> Vec<Channel> {
     Channel::ALL.to_vec()
 }
@@ -79,6 +91,9 @@ pub struct RenderSpec {
     /// Renderings averaged over the exposure (1 = no blur; 2 to 64 sample the motion).
     #[serde(default = "one")]
     pub subframes: u32,
+    /// How the sub-frames are made: `warp` (default) or `render`.
+    #[serde(default)]
+    pub subframe_source: SubframeSource,
 }
 
 impl Default for RenderSpec {
@@ -90,6 +105,7 @@ impl Default for RenderSpec {
             channels: all_channels(),
             shutter_s: 0.0,
             subframes: 1,
+            subframe_source: SubframeSource::Warp,
         }
     }
 }

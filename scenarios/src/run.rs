@@ -27,7 +27,9 @@ use crate::cues::Clip;
 use crate::expect::{ExpectSpec, Miss, Observed};
 use crate::output::check_out_dir;
 use crate::render::Backend;
-use crate::simulate::{PatientWorld, Renderer, SimFrame, SimulateError, simulate_frame_with};
+use crate::simulate::{
+    Exposure, PatientWorld, Renderer, SimFrame, SimulateError, simulate_frame_with,
+};
 use crate::{Problem, Scenario};
 
 /// Switches that turn the scenario's tracker into an ablation, as the command line gives them.
@@ -481,8 +483,7 @@ pub fn fly(
                             &world,
                             &renderer,
                             i,
-                            scenario.render.shutter_s,
-                            scenario.render.subframes,
+                            &Exposure::of(&scenario.render),
                             &thresholds,
                             needs_rgb,
                         )

@@ -547,6 +547,7 @@ impl Scenario {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::render::SubframeSource;
 
     const FILE: &str = "tests/t.toml";
 
@@ -647,6 +648,10 @@ duration_s = 4.0
         assert!(err.to_string().contains("`survey`"), "{err}");
         let err = fails(&BASE.replace("seed = 7", "seed = -1"));
         assert_at(&err, "scenario.seed", 5, 8);
+        let err = fails(&format!("{BASE}\n[render]\nsubframe_source = \"fast\"\n"));
+        assert_at(&err, "render.subframe_source", 13, 19);
+        assert!(err.to_string().contains("`warp`"), "{err}");
+        assert!(err.to_string().contains("`render`"), "{err}");
     }
 
     #[test]
@@ -866,6 +871,7 @@ duration_s = 4.0
              [[artifacts]]\nkind = \"bubbles\"\nrate_per_min = 3\nduration_s = 1\n\
              region = [0, 0, 0.5, 0.5]\n\
              [render]\nbackend = \"gpu\"\nwidth = 100\nheight = 90\nchannels = [\"rgb\", \"depth\"]\n\
+             subframe_source = \"render\"\n\
              [output]\nsubdir = \"a/b\"\nfiles = [\"poses\"]\ndepth_format = \"png16\"\n\
              normals_format = \"png\"\nshard_chunk_frames = 7\n"
         );
@@ -877,6 +883,12 @@ duration_s = 4.0
             again.to_toml().expect("writes again"),
             written,
             "stable text"
+        );
+        assert_eq!(s.render.subframe_source, SubframeSource::Render);
+        assert_eq!(
+            parse(BASE).expect("base").render.subframe_source,
+            SubframeSource::Warp,
+            "the default"
         );
         let cam = s.camera().expect("camera");
         assert_eq!((cam.width, cam.height), (100, 90));

@@ -12,7 +12,7 @@ use bronchosim::anatomy::{BranchId, grow};
 use bronchosim::artifacts::{
     self, ArtifactError, ArtifactInput, ArtifactKind, ArtifactSchedule, DegradedThresholds,
 };
-use bronchosim::camera::Camera;
+use bronchosim::camera::{Camera, RayTable};
 use bronchosim::flight::{self, Flight, FlightError, FlightSample};
 use bronchosim::labels::{FrameLabels, LandmarkSet, frame_labels};
 use bronchosim::mesh::{self, MeshParams};
@@ -23,7 +23,7 @@ use bronchosim::render::{
 use bronchosim::seed::stable_hash;
 
 use crate::airway::AirwaySource;
-use crate::render::Backend;
+use crate::render::{Backend, RenderSpec, SubframeSource};
 use crate::{Problem, Scenario};
 
 /// Why a scenario could not be simulated.
@@ -180,9 +180,10 @@ impl PatientWorld {
 pub enum Renderer {
     /// The CPU reference ray caster.
     Cpu(CpuRenderer),
-    /// The wgpu renderer; one frame batch at a time.
+    /// The wgpu renderer; one frame batch at a time. The camera's rays sit beside it, for the
+    /// warped sub-frames, so that reading them needs no lock.
     #[cfg(feature = "gpu")]
-    Gpu(Box<Mutex<bronchosim::gpu::GpuRenderer>>),
+    Gpu(Box<Mutex<bronchosim::gpu::GpuRenderer>>, RayTable),
 }
 
 impl Renderer {
@@ -202,7 +203,12 @@ impl Renderer {
                 });
                 match gpu {
                     Ok(r) => {
-                        return Ok((Renderer::Gpu(Box::new(Mutex::new(r))), Backend::Gpu, None));
+                        let rays = r.rays().clone();
+                        return Ok((
+                            Renderer::Gpu(Box::new(Mutex::new(r)), rays),
+                            Backend::Gpu,
+                            None,
+                        ));
                     }
                     Err(e) => {
                         let cpu = CpuRenderer::new(&world.camera)?;
@@ -227,6 +233,15 @@ impl Renderer {
         ))
     }
 
+    /// One unit ray per pixel of the camera it renders with.
+    pub fn rays(&self) -> &RayTable {
+        match self {
+            Renderer::Cpu(r) => r.rays(),
+            #[cfg(feature = "gpu")]
+            Renderer::Gpu(_, rays) => rays,
+        }
+    }
+
     /// Renders the poses in order.
     pub fn render(
         &self,
@@ -240,7 +255,7 @@ impl Renderer {
                 .map(|p| r.render(&world.scene, p, channels))
                 .collect()),
             #[cfg(feature = "gpu")]
-            Renderer::Gpu(r) => {
+            Renderer::Gpu(r, _) => {
                 let mut r = r.lock().map_err(|_| {
                     SimulateError::Render("the GPU renderer's lock is poisoned".into())
                 })?;
@@ -289,7 +304,8 @@ pub struct SimFrame {
 pub struct StageTimes {
     /// Rendering the clean frame, every channel.
     pub render_ms: f64,
-    /// Rendering and averaging the exposure's sub-frames.
+    /// Making (warping or rendering) and averaging the exposure's sub-frames, and measuring the
+    /// blur.
     pub blur_ms: f64,
     /// Applying the artifacts.
     pub artifacts_ms: f64,
@@ -317,16 +333,29 @@ fn ms_since(t: std::time::Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
-/// The blurred exposure: the sub-frames at `subposes` rendered (colour only) and averaged in
+/// The blurred exposure: the sub-frames at `subposes`, made as `source` says, averaged in
 /// linear light, in order. A sub-frame at `pose`, the frame's own (the middle one of an odd
-/// count), is `clean`'s colour instead of a second render of the same pixels.
+/// count), is `clean`'s colour. Rendered sub-frames are colour only; warped ones are `clean`
+/// reprojected through its depth ([`artifacts::warp_exposure`]).
 pub fn accumulate_exposure(
     world: &PatientWorld,
     renderer: &Renderer,
     clean: &Frame,
     pose: &Pose,
     subposes: &[Pose],
+    source: SubframeSource,
 ) -> Result<Vec<u8>, SimulateError> {
+    if source == SubframeSource::Warp {
+        return Ok(artifacts::warp_exposure(
+            &world.camera.lens(),
+            renderer.rays(),
+            &clean.rgb,
+            &clean.depth_mm,
+            pose,
+            subposes,
+            world.camera.far_mm as f32,
+        ));
+    }
     let centre = subposes.iter().position(|p| p == pose);
     let others: Vec<Pose> = subposes
         .iter()
@@ -351,18 +380,37 @@ pub fn accumulate_exposure(
     ))
 }
 
-/// Simulates frame `index` of the world's flight with the given exposure settings.
+/// How frames are exposed: the `[render]` section's shutter and sub-frames.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Exposure {
+    /// Base exposure time, seconds (artifact events may lengthen it).
+    pub shutter_s: f64,
+    /// Sub-frames averaged over the exposure (below 2: sharp frames).
+    pub subframes: u32,
+    /// How the sub-frames are made.
+    pub source: SubframeSource,
+}
+
+impl Exposure {
+    /// The exposure a scenario's `[render]` section asks for.
+    pub fn of(render: &RenderSpec) -> Exposure {
+        Exposure {
+            shutter_s: render.shutter_s,
+            subframes: render.subframes,
+            source: render.subframe_source,
+        }
+    }
+}
+
+/// Simulates frame `index` of the world's flight with the given exposure.
 pub fn simulate_frame(
     world: &PatientWorld,
     renderer: &Renderer,
     index: usize,
-    shutter_s: f64,
-    subframes: u32,
+    exposure: &Exposure,
     thresholds: &DegradedThresholds,
 ) -> Result<SimFrame, SimulateError> {
-    simulate_frame_with(
-        world, renderer, index, shutter_s, subframes, thresholds, true,
-    )
+    simulate_frame_with(world, renderer, index, exposure, thresholds, true)
 }
 
 /// [`simulate_frame`], optionally without rendering the exposure's sub-frames. Without them
@@ -373,8 +421,7 @@ pub fn simulate_frame_with(
     world: &PatientWorld,
     renderer: &Renderer,
     index: usize,
-    shutter_s: f64,
-    subframes: u32,
+    exposure: &Exposure,
     thresholds: &DegradedThresholds,
     accumulate_rgb: bool,
 ) -> Result<SimFrame, SimulateError> {
@@ -389,21 +436,23 @@ pub fn simulate_frame_with(
         .ok_or_else(|| SimulateError::Render("no frame rendered".to_owned()))?;
     times.render_ms = ms_since(clock);
     let clock = std::time::Instant::now();
-    let subposes = world.subframe_poses(index, shutter_s, subframes);
+    let subposes = world.subframe_poses(index, exposure.shutter_s, exposure.subframes);
     let (blurred, blur_px) = if subposes.is_empty() {
         (None, 0.0)
     } else if !accumulate_rgb {
-        let blur = artifacts::blur_length_px(
-            &world.camera,
+        let blur = artifacts::blur_length_px_from_rays(
+            &world.camera.lens(),
+            renderer.rays(),
             &clean.depth_mm,
             &subposes[0],
             &subposes[subposes.len() - 1],
         );
         (None, blur)
     } else {
-        let acc = accumulate_exposure(world, renderer, &clean, &pose, &subposes)?;
-        let blur = artifacts::blur_length_px(
-            &world.camera,
+        let acc = accumulate_exposure(world, renderer, &clean, &pose, &subposes, exposure.source)?;
+        let blur = artifacts::blur_length_px_from_rays(
+            &world.camera.lens(),
+            renderer.rays(),
             &clean.depth_mm,
             &subposes[0],
             &subposes[subposes.len() - 1],

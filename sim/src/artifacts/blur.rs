@@ -2,9 +2,10 @@
 
 use std::sync::OnceLock;
 
-use glam::Vec2;
+use glam::{Vec2, Vec3};
+use rayon::prelude::*;
 
-use crate::camera::Camera;
+use crate::camera::{Camera, Lens, RayTable};
 use crate::pose::Pose;
 
 /// sRGB byte → linear light, the IEC 61966-2-1 decoding, tabulated once.
@@ -69,8 +70,49 @@ pub fn blur_length_px(
     pose_close: &Pose,
 ) -> f32 {
     let lens = camera.lens();
-    let w = camera.width as usize;
-    let h = camera.height as usize;
+    median_motion_px(
+        &lens,
+        camera.width,
+        camera.height,
+        |uv| lens.unproject(uv),
+        depth_mm,
+        pose_open,
+        pose_close,
+    )
+}
+
+/// [`blur_length_px`] with the camera's rays already unprojected (what the generator holds):
+/// the same value, without an iterative unprojection per sampled pixel.
+pub fn blur_length_px_from_rays(
+    lens: &Lens,
+    rays: &RayTable,
+    depth_mm: &[f32],
+    pose_open: &Pose,
+    pose_close: &Pose,
+) -> f32 {
+    median_motion_px(
+        lens,
+        rays.width,
+        rays.height,
+        |uv| rays.ray(uv.x as u32, uv.y as u32),
+        depth_mm,
+        pose_open,
+        pose_close,
+    )
+}
+
+/// The median image motion of [`blur_length_px`], with `ray_at(pixel)` the unit camera ray.
+fn median_motion_px(
+    lens: &Lens,
+    width: u32,
+    height: u32,
+    ray_at: impl Fn(Vec2) -> Option<Vec3>,
+    depth_mm: &[f32],
+    pose_open: &Pose,
+    pose_close: &Pose,
+) -> f32 {
+    let w = width as usize;
+    let h = height as usize;
     if depth_mm.len() < w * h {
         return 0.0;
     }
@@ -85,7 +127,7 @@ pub fn blur_length_px(
                 continue;
             }
             let uv = Vec2::new(u as f32, v as f32);
-            let Some(ray) = lens.unproject(uv) else {
+            let Some(ray) = ray_at(uv) else {
                 continue;
             };
             let p_open = ray * (d / ray.z);
@@ -105,4 +147,132 @@ pub fn blur_length_px(
     } else {
         0.5 * (lengths[mid - 1] + lengths[mid])
     }
+}
+
+/// Fixed-point steps of the backward warp in [`warp_exposure`] after its start at `q − flow(q)`.
+/// One step is what the flow's variation across a pixel's neighbourhood needs; more oscillate at
+/// depth edges. Against rendered sub-frames on quickstart's frames, mean |Δ| over the frames was
+/// 0.308, 0.300, 0.304, 0.301 /255 for 0 to 3 steps, and 0.604, 0.496, 0.583, 0.497 with a 4×
+/// longer shutter (the `warp_check` comparison in `docs/benchmarks.md`, session 21).
+const WARP_STEPS: usize = 1;
+
+/// Motion blur without re-rendering: every sub-frame is the clean frame warped through its own
+/// depth to the sub-frame pose, and the sub-frames are averaged in linear light in order.
+///
+/// Pixel `p` of the clean frame (at `world_from_camera`) sees the point `ray(p) · depth / z`; at
+/// sub-frame pose `k` that point lands at `p + flow_k(p)`. Sub-frame `k`'s pixel `q` takes the
+/// clean colour (bilinear, linear light) at the `p` with `p + flow_k(p) = q`, found by the
+/// fixed-point steps `p ← q − flow_k(p)` with `flow_k` interpolated bilinearly. Pixels without
+/// a hit move as points at `far_mm`. A sub-frame pose equal to the frame's is the clean frame
+/// itself. What a re-render would add and this does not: parallax fill at depth edges (the warp
+/// stretches the nearer side over what it uncovers) and the specular highlight moving with the
+/// light rather than with the wall.
+///
+/// `rays` and `clean_rgb`/`depth_mm` are `width × height` of the same camera as `lens`; the
+/// result is `width × height × 3` sRGB bytes. Pixels outside the lens's valid region keep their
+/// clean bytes. Rows are independent, so the result does not depend on threads.
+pub fn warp_exposure(
+    lens: &Lens,
+    rays: &RayTable,
+    clean_rgb: &[[u8; 3]],
+    depth_mm: &[f32],
+    world_from_camera: &Pose,
+    subposes: &[Pose],
+    far_mm: f32,
+) -> Vec<u8> {
+    let w = rays.width as usize;
+    let h = rays.height as usize;
+    let n = w * h;
+    if subposes.is_empty() || clean_rgb.len() < n || depth_mm.len() < n || w == 0 || h == 0 {
+        return clean_rgb.iter().flatten().copied().collect();
+    }
+    let lut = srgb_to_linear_lut();
+    let linear: Vec<Vec3> = clean_rgb[..n]
+        .iter()
+        .map(|c| Vec3::from_array(c.map(|b| lut[b as usize])))
+        .collect();
+    // The clean frame's points, camera frame, mm (zero where the lens sees nothing).
+    let points: Vec<Vec3> = rays.dirs_camera[..n]
+        .iter()
+        .zip(&depth_mm[..n])
+        .map(|(&dir, &d)| {
+            if dir.z <= 0.0 {
+                Vec3::ZERO
+            } else if d.is_finite() && d > 0.0 {
+                dir * (d / dir.z)
+            } else {
+                dir * far_mm
+            }
+        })
+        .collect();
+    // Each sub-frame's flow field, pixels; `None` for the frame's own pose.
+    let flows: Vec<Option<Vec<Vec2>>> = subposes
+        .iter()
+        .map(|sub| {
+            (sub != world_from_camera).then(|| {
+                let sub_from_clean = sub.inverse().compose(world_from_camera);
+                let mut flow = vec![Vec2::ZERO; n];
+                flow.par_chunks_mut(w).enumerate().for_each(|(v, row)| {
+                    for (u, f) in row.iter_mut().enumerate() {
+                        let p = points[v * w + u];
+                        if p != Vec3::ZERO
+                            && let Some(q) = lens.project(sub_from_clean.transform_point(p))
+                        {
+                            *f = q - Vec2::new(u as f32, v as f32);
+                        }
+                    }
+                });
+                flow
+            })
+        })
+        .collect();
+    let count = subposes.len() as f32;
+    let mut out = vec![0u8; 3 * n];
+    out.par_chunks_mut(3 * w).enumerate().for_each(|(v, row)| {
+        for (u, px) in row.chunks_exact_mut(3).enumerate() {
+            let i = v * w + u;
+            if rays.dirs_camera[i].z <= 0.0 {
+                px.copy_from_slice(&clean_rgb[i]);
+                continue;
+            }
+            let q = Vec2::new(u as f32, v as f32);
+            let mut sum = Vec3::ZERO;
+            for flow in &flows {
+                sum += match flow {
+                    None => linear[i],
+                    Some(flow) => {
+                        let mut p = q - flow[i];
+                        for _ in 0..WARP_STEPS {
+                            p = q - bilinear(flow, w, h, p);
+                        }
+                        bilinear(&linear, w, h, p)
+                    }
+                };
+            }
+            let mean = sum / count;
+            px[0] = encode(mean.x);
+            px[1] = encode(mean.y);
+            px[2] = encode(mean.z);
+        }
+    });
+    out
+}
+
+/// A bilinear sample of a `w × h` row-major field at pixel coordinates `p` (pixel centres at
+/// integers), clamped to the edge pixels.
+#[inline]
+fn bilinear<T>(field: &[T], w: usize, h: usize, p: Vec2) -> T
+where
+    T: Copy + std::ops::Mul<f32, Output = T> + std::ops::Add<Output = T>,
+{
+    let x = p.x.clamp(0.0, (w - 1) as f32);
+    let y = p.y.clamp(0.0, (h - 1) as f32);
+    // Non-negative after the clamp, so truncation is the floor (and no libm call).
+    let (x0, y0) = (x as usize, y as usize);
+    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+    let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+    let at = |xx: usize, yy: usize| field[yy * w + xx];
+    let top = at(x0, y0) * (1.0 - fx) + at(x1, y0) * fx;
+    let bottom = at(x0, y1) * (1.0 - fx) + at(x1, y1) * fx;
+    top * (1.0 - fy) + bottom * fy
 }

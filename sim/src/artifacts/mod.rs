@@ -10,9 +10,11 @@
 //! # Per frame
 //! 1. [`ArtifactSchedule::active_at`] lists what is active; [`ArtifactSchedule::shutter_s`]
 //!    says how long the shutter stays open.
-//! 2. If the shutter is open for a while, the caller renders sub-frames at poses along the true
-//!    motion, averages them with [`accumulate_subframes`] (linear light) and measures the blur
-//!    with [`blur_length_px`], so the blur agrees with the poses.
+//! 2. If the shutter is open for a while, the caller makes sub-frames at poses along the true
+//!    motion and averages them in linear light: either the clean frame warped through its depth
+//!    to each pose ([`warp_exposure`], no render per sub-frame) or rendered sub-frames averaged
+//!    with [`accumulate_subframes`]. It measures the blur with [`blur_length_px`], so the blur
+//!    agrees with the poses.
 //! 3. [`apply`] draws the rest onto the sharp clean frame (which is also written as the paired
 //!    clean rendering) in this order, each stage seeing the result of the ones before:
 //!    motion blur (the accumulated frame replaces the sharp one) → specular highlights → bubbles
@@ -52,7 +54,7 @@ mod schedule;
 mod spec;
 mod synth;
 
-pub use blur::{accumulate_subframes, blur_length_px};
+pub use blur::{accumulate_subframes, blur_length_px, blur_length_px_from_rays, warp_exposure};
 pub use degraded::{DegradedThresholds, is_degraded};
 pub use schedule::{ActiveArtifact, ArtifactError, ArtifactSchedule, MAX_FLIGHT_S};
 pub use spec::{ArtifactEvent, ArtifactKind, ArtifactSpecError, Occurrence};

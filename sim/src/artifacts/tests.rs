@@ -761,3 +761,230 @@ fn blur_streak_in_accumulated_renders_matches_blur_length() {
     // The fit is sharp: no blur, or twice the blur, explains the frame much worse.
     assert!(error(0.0) > 3.0 * error(best) && error(2.0 * expected) > 3.0 * error(best));
 }
+
+/// Sub-frame poses of a sideways move of `dx_mm` over the shutter, centred on the frame's pose.
+fn sideways_subposes(dx_mm: f32, subframes: usize) -> Vec<Pose> {
+    (0..subframes)
+        .map(|k| {
+            let f = k as f32 / (subframes - 1) as f32 - 0.5;
+            Pose::new(Quat::IDENTITY, Vec3::new(dx_mm * f, 0.0, 0.0))
+        })
+        .collect()
+}
+
+/// A fronto-parallel plane and a sideways move: every point's flow is the same, so each warped
+/// sub-frame is the clean frame shifted by a known amount, and the warp must give their mean.
+#[test]
+fn warped_exposure_of_a_sideways_move_is_the_mean_of_shifted_frames() {
+    let size = 96u32;
+    let camera = pinhole(size, 96.0);
+    let rays = RayTable::new(&camera);
+    let clean = CpuRenderer::new(&camera).expect("valid").render(
+        &plane_scene(small_texture()),
+        &Pose::IDENTITY,
+        Channels::ALL,
+    );
+    let subframes = 5;
+    let dx_mm = 1.5f32;
+    let subposes = sideways_subposes(dx_mm, subframes);
+    let warped = warp_exposure(
+        &camera.lens(),
+        &rays,
+        &clean.rgb,
+        &clean.depth_mm,
+        &Pose::IDENTITY,
+        &subposes,
+        camera.far_mm as f32,
+    );
+    // Sub-frame k shows at u what the clean frame shows at u + shift_k: the camera moves +x,
+    // so the scene slides towards −u.
+    let shift_px = |k: usize| {
+        camera.fx as f32 * dx_mm * (k as f32 / (subframes - 1) as f32 - 0.5) / PLANE_Z_MM
+    };
+    assert!((shift_px(subframes - 1) - shift_px(0) - 7.2).abs() < 1e-4);
+    let lut = super::blur::srgb_to_linear_lut();
+    let w = size as usize;
+    let lin = |u: usize, v: usize, c: usize| lut[clean.rgb[v * w + u][c] as usize];
+    let mut worst = 0;
+    for v in 0..w {
+        for u in 8..w - 8 {
+            for c in 0..3 {
+                let mut sum = 0.0f32;
+                for k in 0..subframes {
+                    let x = u as f32 + shift_px(k);
+                    let (u0, f) = (x.floor() as usize, x - x.floor());
+                    sum += lin(u0, v, c) * (1.0 - f) + lin(u0 + 1, v, c) * f;
+                }
+                let want = super::blur::encode(sum / subframes as f32);
+                worst = worst.max(want.abs_diff(warped[3 * (v * w + u) + c]));
+            }
+        }
+    }
+    assert!(worst <= 1, "largest difference {worst}/255");
+    let sharp: Vec<u8> = clean.rgb.iter().flatten().copied().collect();
+    assert_ne!(warped, sharp, "a 7-px move must blur the frame");
+}
+
+#[test]
+fn warped_exposure_at_the_frames_own_pose_is_the_clean_frame() {
+    let frame = test_frame();
+    let camera = camera();
+    let pose = Pose::new(Quat::from_rotation_y(0.5), Vec3::new(6.5, 0.0, 10.0));
+    let warped = warp_exposure(
+        &camera.lens(),
+        &RayTable::new(&camera),
+        &frame.rgb,
+        &frame.depth_mm,
+        &pose,
+        &[pose; 3],
+        camera.far_mm as f32,
+    );
+    assert_eq!(warped, frame.rgb.as_flattened());
+}
+
+/// The warped and the rendered exposure of a move inside a cylinder (128×128 bronchoscope
+/// camera), as mean |Δ| over the bytes: (warped vs rendered, sharp vs rendered, blur px).
+fn warp_against_render(step: impl Fn(f32) -> Pose) -> (f64, f64, f32) {
+    let camera = Camera::default_bronchoscope()
+        .scaled(128, 128)
+        .expect("valid");
+    let renderer = CpuRenderer::new(&camera).expect("valid");
+    let scene = Scene::new(
+        closed_cylinder(8.0, LEN, 96, 60, 0),
+        Appearance::default(),
+        small_texture(),
+    )
+    .expect("valid");
+    let pose = Pose::new(Quat::from_rotation_y(0.25), Vec3::new(3.0, 0.0, 12.0));
+    let subposes: Vec<Pose> = (0..7)
+        .map(|k| pose.compose(&step(k as f32 / 6.0 - 0.5)))
+        .collect();
+    let clean = renderer.render(&scene, &pose, Channels::ALL);
+    let frames: Vec<Frame> = subposes
+        .iter()
+        .map(|p| renderer.render(&scene, p, Channels::ALL))
+        .collect();
+    let views: Vec<&[u8]> = frames.iter().map(|f| f.rgb.as_flattened()).collect();
+    let rendered = accumulate_subframes(&views, camera.width, camera.height);
+    let warped = warp_exposure(
+        &camera.lens(),
+        renderer.rays(),
+        &clean.rgb,
+        &clean.depth_mm,
+        &pose,
+        &subposes,
+        camera.far_mm as f32,
+    );
+    let mean_diff = |a: &[u8], b: &[u8]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| f64::from(x.abs_diff(*y)))
+            .sum::<f64>()
+            / a.len() as f64
+    };
+    let blur = blur_length_px(
+        &camera,
+        &clean.depth_mm,
+        &subposes[0],
+        &subposes[subposes.len() - 1],
+    );
+    (
+        mean_diff(&warped, &rendered),
+        mean_diff(clean.rgb.as_flattened(), &rendered),
+        blur,
+    )
+}
+
+/// A turn about the tip moves neither the light nor the eye, so the shading stays; what the
+/// warp cannot match is the resampling of the texture between pixel centres and the vignetting,
+/// which stays with the sensor but moves with the scene in the warp. Measured: 0.317/255
+/// against the sharp frame's 2.077/255.
+#[test]
+fn warped_exposure_of_a_turn_matches_rendered_sub_frames() {
+    let (warp_err, sharp_err, blur) = warp_against_render(|f| {
+        Pose::new(
+            Quat::from_rotation_x(0.06 * f) * Quat::from_rotation_y(0.04 * f),
+            Vec3::ZERO,
+        )
+    });
+    assert!(blur > 4.0, "the exposure must blur: {blur} px");
+    assert!(
+        warp_err < 0.2 * sharp_err,
+        "warped {warp_err:.3}/255 vs sharp {sharp_err:.3}/255 from the rendered exposure"
+    );
+}
+
+/// Moving forward and sideways while turning, the light moves with the tip: the warp keeps the
+/// clean frame's shading, so it differs more, but still far less than the sharp frame does.
+/// Measured: 0.396/255 against the sharp frame's 1.259/255.
+#[test]
+fn warped_exposure_of_a_move_is_close_to_rendered_sub_frames() {
+    let (warp_err, sharp_err, blur) = warp_against_render(|f| {
+        Pose::new(
+            Quat::from_rotation_x(0.03 * f) * Quat::from_rotation_y(0.02 * f),
+            Vec3::new(0.3 * f, 0.2 * f, 1.5 * f),
+        )
+    });
+    assert!(blur > 3.0, "the exposure must blur: {blur} px");
+    assert!(
+        warp_err < 0.4 * sharp_err && warp_err < 1.0,
+        "warped {warp_err:.3}/255 vs sharp {sharp_err:.3}/255 from the rendered exposure"
+    );
+}
+
+#[test]
+fn warped_exposure_is_identical_at_one_and_three_threads() {
+    let frame = test_frame();
+    let camera = camera();
+    let rays = RayTable::new(&camera);
+    let pose = Pose::new(Quat::from_rotation_y(0.5), Vec3::new(6.5, 0.0, 10.0));
+    let subposes: Vec<Pose> = sideways_subposes(0.8, 4)
+        .iter()
+        .map(|s| pose.compose(s))
+        .collect();
+    let warp = || {
+        warp_exposure(
+            &camera.lens(),
+            &rays,
+            &frame.rgb,
+            &frame.depth_mm,
+            &pose,
+            &subposes,
+            camera.far_mm as f32,
+        )
+    };
+    let in_pool = |threads| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("pool")
+            .install(warp)
+    };
+    let one = in_pool(1);
+    assert_eq!(one, in_pool(3));
+    assert_ne!(
+        one,
+        frame.rgb.as_flattened(),
+        "the move must blur the frame"
+    );
+}
+
+#[test]
+fn blur_length_from_rays_equals_blur_length() {
+    let frame = test_frame();
+    let camera = camera();
+    let rays = RayTable::new(&camera);
+    let open = Pose::new(Quat::from_rotation_y(0.5), Vec3::new(6.5, 0.0, 10.0));
+    for close in [
+        open.compose(&Pose::new(
+            Quat::from_rotation_x(0.04),
+            Vec3::new(0.4, 0.1, 1.0),
+        )),
+        open.compose(&Pose::new(Quat::from_rotation_z(0.1), Vec3::ZERO)),
+        open,
+    ] {
+        let want = blur_length_px(&camera, &frame.depth_mm, &open, &close);
+        let got = blur_length_px_from_rays(&camera.lens(), &rays, &frame.depth_mm, &open, &close);
+        assert_eq!(got.to_bits(), want.to_bits(), "{got} vs {want}");
+    }
+}

@@ -41,6 +41,7 @@ const CHANNEL_IDS: u32 = 4;
 pub struct GpuRenderer {
     context: GpuContext,
     camera: Camera,
+    rays: RayTable,
     appearance: Appearance,
     texture: [u32; 2],
     along_period_mm: f32,
@@ -203,6 +204,7 @@ impl GpuRenderer {
         Ok(GpuRenderer {
             context: context.clone(),
             camera: camera.clone(),
+            rays,
             appearance: scene.appearance.clone(),
             texture: [scene.texture_along, scene.texture_around],
             along_period_mm: scene.along_period_mm,
@@ -214,6 +216,11 @@ impl GpuRenderer {
             frames,
             readback,
         })
+    }
+
+    /// The per-pixel rays it uploaded (what the CPU renderer of the same camera uses).
+    pub fn rays(&self) -> &RayTable {
+        &self.rays
     }
 
     /// The camera.

@@ -119,7 +119,7 @@ pub fn run(args: &GenerateArgs) -> CliResult {
     let new_frames = summary.frames - summary.resumed_frames;
     println!(
         "wrote {} frames ({} resumed, {} degraded) of scenario `{}`{} with the {:?} renderer in \
-         {seconds:.1} s ({:.1} frames/s) -> {}",
+         {seconds:.1} s ({:.1} frames/s; the frames alone {:.1} s, {:.1} frames/s) -> {}",
         summary.frames,
         summary.resumed_frames,
         summary.degraded_frames,
@@ -131,6 +131,8 @@ pub fn run(args: &GenerateArgs) -> CliResult {
         },
         summary.backend,
         new_frames as f64 / seconds.max(1e-9),
+        summary.frames_s,
+        new_frames as f64 / summary.frames_s.max(1e-9),
         summary.dataset_dir.display()
     );
     if new_frames > 0 {
