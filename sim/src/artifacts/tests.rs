@@ -802,6 +802,14 @@ fn warped_exposure_of_a_sideways_move_is_the_mean_of_shifted_frames() {
         camera.fx as f32 * dx_mm * (k as f32 / (subframes - 1) as f32 - 0.5) / PLANE_Z_MM
     };
     assert!((shift_px(subframes - 1) - shift_px(0) - 7.2).abs() < 1e-4);
+    // The blur length the frame records is that motion (the issue asks for 10 %).
+    let blur = blur_length_px(
+        &camera,
+        &clean.depth_mm,
+        &subposes[0],
+        &subposes[subframes - 1],
+    );
+    assert!((blur - 7.2).abs() < 0.1 * 7.2, "{blur} px");
     let lut = super::blur::srgb_to_linear_lut();
     let w = size as usize;
     let lin = |u: usize, v: usize, c: usize| lut[clean.rgb[v * w + u][c] as usize];
