@@ -3,7 +3,8 @@
 //! against the rendered exposure, and the same for the sharp frame (how much blur there is).
 //!
 //! `cargo run --release -p bronchosim-scenarios --example warp_check -- [SCENARIO] [SHUTTER_SCALE]`
-//! (defaults `quickstart` and 1; a scale of 4 makes the shutter four times as long).
+//! (defaults `quickstart` and 1; a scale of 4 makes the shutter four times as long; a scenario
+//! without an exposure gets quickstart's 20 ms).
 
 use std::path::Path;
 use std::time::Instant;
@@ -31,7 +32,13 @@ fn main() -> anyhow::Result<()> {
     let scenario = bronchosim_scenarios::library::get(&name)?;
     let world = PatientWorld::build(&scenario, 0, Path::new("."))?;
     let (renderer, _, _) = Renderer::new(Backend::Cpu, &world)?;
-    let shutter_s = scenario.render.shutter_s * shutter_scale;
+    // A scenario of sharp frames is measured at quickstart's 20 ms exposure.
+    let base_shutter_s = if scenario.render.shutter_s > 0.0 {
+        scenario.render.shutter_s
+    } else {
+        0.02
+    };
+    let shutter_s = base_shutter_s * shutter_scale;
     let subframes = scenario.render.subframes.max(2);
     let (mut warp_sum, mut sharp_sum, mut count) = (0.0, 0.0, 0usize);
     let (mut render_s, mut warp_s) = (0.0, 0.0);

@@ -353,7 +353,6 @@ pub fn accumulate_exposure(
             &clean.depth_mm,
             pose,
             subposes,
-            world.camera.far_mm as f32,
         ));
     }
     let centre = subposes.iter().position(|p| p == pose);

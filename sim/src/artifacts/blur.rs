@@ -2,7 +2,7 @@
 
 use std::sync::OnceLock;
 
-use glam::{Vec2, Vec3};
+use glam::{Vec2, Vec3, Vec4};
 use rayon::prelude::*;
 
 use crate::camera::{Camera, Lens, RayTable};
@@ -153,7 +153,8 @@ fn median_motion_px(
 /// One step is what the flow's variation across a pixel's neighbourhood needs; more oscillate at
 /// depth edges. Against rendered sub-frames on quickstart's frames, mean |Δ| over the frames was
 /// 0.308, 0.300, 0.304, 0.301 /255 for 0 to 3 steps, and 0.604, 0.496, 0.583, 0.497 with a 4×
-/// longer shutter (the `warp_check` comparison in `docs/benchmarks.md`, session 21).
+/// longer shutter (the `warp_check` comparison in `docs/benchmarks.md`, session 21, measured
+/// before pixels without a hit lost their weight).
 const WARP_STEPS: usize = 1;
 
 /// Motion blur without re-rendering: every sub-frame is the clean frame warped through its own
@@ -162,15 +163,18 @@ const WARP_STEPS: usize = 1;
 /// Pixel `p` of the clean frame (at `world_from_camera`) sees the point `ray(p) · depth / z`; at
 /// sub-frame pose `k` that point lands at `p + flow_k(p)`. Sub-frame `k`'s pixel `q` takes the
 /// clean colour (bilinear, linear light) at the `p` with `p + flow_k(p) = q`, found by the
-/// fixed-point steps `p ← q − flow_k(p)` with `flow_k` interpolated bilinearly. Pixels without
-/// a hit move as points at `far_mm`. A sub-frame pose equal to the frame's is the clean frame
+/// fixed-point steps `p ← q − flow_k(p)` with `flow_k` interpolated bilinearly. Only pixels
+/// that hit the wall move: the others (outside the lens's image circle, at its rim where the
+/// near plane cuts the rays, lumens beyond the far plane) keep their clean bytes and carry no
+/// weight in either interpolation, nor do points that leave the lens's valid region, so no edge
+/// is darkened by the black beside it. A sub-frame pose equal to the frame's is the clean frame
 /// itself. What a re-render would add and this does not: parallax fill at depth edges (the warp
 /// stretches the nearer side over what it uncovers) and the specular highlight moving with the
 /// light rather than with the wall.
 ///
 /// `rays` and `clean_rgb`/`depth_mm` are `width × height` of the same camera as `lens`; the
-/// result is `width × height × 3` sRGB bytes. Pixels outside the lens's valid region keep their
-/// clean bytes. Rows are independent, so the result does not depend on threads.
+/// result is `width × height × 3` sRGB bytes. Rows are independent, so the result does not
+/// depend on threads.
 pub fn warp_exposure(
     lens: &Lens,
     rays: &RayTable,
@@ -178,7 +182,6 @@ pub fn warp_exposure(
     depth_mm: &[f32],
     world_from_camera: &Pose,
     subposes: &[Pose],
-    far_mm: f32,
 ) -> Vec<u8> {
     let w = rays.width as usize;
     let h = rays.height as usize;
@@ -187,38 +190,50 @@ pub fn warp_exposure(
         return clean_rgb.iter().flatten().copied().collect();
     }
     let lut = srgb_to_linear_lut();
-    let linear: Vec<Vec3> = clean_rgb[..n]
-        .iter()
-        .map(|c| Vec3::from_array(c.map(|b| lut[b as usize])))
-        .collect();
-    // The clean frame's points, camera frame, mm (zero where the lens sees nothing).
-    let points: Vec<Vec3> = rays.dirs_camera[..n]
-        .iter()
-        .zip(&depth_mm[..n])
-        .map(|(&dir, &d)| {
-            if dir.z <= 0.0 {
-                Vec3::ZERO
-            } else if d.is_finite() && d > 0.0 {
-                dir * (d / dir.z)
+    // Where the clean frame hit the wall: ray valid and depth positive. Only these pixels move
+    // and lend their colour; the others (outside the lens's image circle, rays the near plane
+    // cuts at the circle's rim, lumens beyond the far plane) stay as they are, as they do in a
+    // render at a pose a fraction of a millimetre away.
+    let hit =
+        |i: usize| rays.dirs_camera[i].z > 0.0 && depth_mm[i].is_finite() && depth_mm[i] > 0.0;
+    // Linear colour with a weight, 1 where the frame hit and 0 elsewhere, so that a sample next
+    // to what saw nothing takes only the pixels that saw the wall.
+    let linear: Vec<Vec4> = (0..n)
+        .map(|i| {
+            if hit(i) {
+                Vec3::from_array(clean_rgb[i].map(|b| lut[b as usize])).extend(1.0)
             } else {
-                dir * far_mm
+                Vec4::ZERO
             }
         })
         .collect();
-    // Each sub-frame's flow field, pixels; `None` for the frame's own pose.
-    let flows: Vec<Option<Vec<Vec2>>> = subposes
+    // The clean frame's points, camera frame, mm (zero where it hit nothing).
+    let points: Vec<Vec3> = (0..n)
+        .map(|i| {
+            let dir = rays.dirs_camera[i];
+            if hit(i) {
+                dir * (depth_mm[i] / dir.z)
+            } else {
+                Vec3::ZERO
+            }
+        })
+        .collect();
+    // Each sub-frame's flow field, pixels, weighted as the colour is (0 also where the point
+    // leaves the lens's valid region); `None` for the frame's own pose.
+    let flows: Vec<Option<Vec<Vec4>>> = subposes
         .iter()
         .map(|sub| {
             (sub != world_from_camera).then(|| {
                 let sub_from_clean = sub.inverse().compose(world_from_camera);
-                let mut flow = vec![Vec2::ZERO; n];
+                let mut flow = vec![Vec4::ZERO; n];
                 flow.par_chunks_mut(w).enumerate().for_each(|(v, row)| {
                     for (u, f) in row.iter_mut().enumerate() {
                         let p = points[v * w + u];
                         if p != Vec3::ZERO
                             && let Some(q) = lens.project(sub_from_clean.transform_point(p))
                         {
-                            *f = q - Vec2::new(u as f32, v as f32);
+                            let d = q - Vec2::new(u as f32, v as f32);
+                            *f = Vec4::new(d.x, d.y, 1.0, 0.0);
                         }
                     }
                 });
@@ -231,7 +246,7 @@ pub fn warp_exposure(
     out.par_chunks_mut(3 * w).enumerate().for_each(|(v, row)| {
         for (u, px) in row.chunks_exact_mut(3).enumerate() {
             let i = v * w + u;
-            if rays.dirs_camera[i].z <= 0.0 {
+            if linear[i].w == 0.0 {
                 px.copy_from_slice(&clean_rgb[i]);
                 continue;
             }
@@ -239,13 +254,22 @@ pub fn warp_exposure(
             let mut sum = Vec3::ZERO;
             for flow in &flows {
                 sum += match flow {
-                    None => linear[i],
+                    None => linear[i].truncate(),
                     Some(flow) => {
-                        let mut p = q - flow[i];
+                        let mut p = q - flow[i].truncate().truncate();
                         for _ in 0..WARP_STEPS {
-                            p = q - bilinear(flow, w, h, p);
+                            let f = bilinear(flow, w, h, p);
+                            // No seeing pixel around: keep the step's start.
+                            if f.z > 0.0 {
+                                p = q - f.truncate().truncate() / f.z;
+                            }
                         }
-                        bilinear(&linear, w, h, p)
+                        let c = bilinear(&linear, w, h, p);
+                        if c.w > 0.0 {
+                            c.truncate() / c.w
+                        } else {
+                            linear[i].truncate()
+                        }
                     }
                 };
             }

@@ -794,7 +794,6 @@ fn warped_exposure_of_a_sideways_move_is_the_mean_of_shifted_frames() {
         &clean.depth_mm,
         &Pose::IDENTITY,
         &subposes,
-        camera.far_mm as f32,
     );
     // Sub-frame k shows at u what the clean frame shows at u + shift_k: the camera moves +x,
     // so the scene slides towards −u.
@@ -845,7 +844,6 @@ fn warped_exposure_at_the_frames_own_pose_is_the_clean_frame() {
         &frame.depth_mm,
         &pose,
         &[pose; 3],
-        camera.far_mm as f32,
     );
     assert_eq!(warped, frame.rgb.as_flattened());
 }
@@ -881,7 +879,6 @@ fn warp_against_render(step: impl Fn(f32) -> Pose) -> (f64, f64, f32) {
         &clean.depth_mm,
         &pose,
         &subposes,
-        camera.far_mm as f32,
     );
     let mean_diff = |a: &[u8], b: &[u8]| {
         a.iter()
@@ -905,7 +902,7 @@ fn warp_against_render(step: impl Fn(f32) -> Pose) -> (f64, f64, f32) {
 
 /// A turn about the tip moves neither the light nor the eye, so the shading stays; what the
 /// warp cannot match is the resampling of the texture between pixel centres and the vignetting,
-/// which stays with the sensor but moves with the scene in the warp. Measured: 0.317/255
+/// which stays with the sensor but moves with the scene in the warp. Measured: 0.305/255
 /// against the sharp frame's 2.077/255.
 #[test]
 fn warped_exposure_of_a_turn_matches_rendered_sub_frames() {
@@ -924,7 +921,7 @@ fn warped_exposure_of_a_turn_matches_rendered_sub_frames() {
 
 /// Moving forward and sideways while turning, the light moves with the tip: the warp keeps the
 /// clean frame's shading, so it differs more, but still far less than the sharp frame does.
-/// Measured: 0.396/255 against the sharp frame's 1.259/255.
+/// Measured: 0.391/255 against the sharp frame's 1.259/255.
 #[test]
 fn warped_exposure_of_a_move_is_close_to_rendered_sub_frames() {
     let (warp_err, sharp_err, blur) = warp_against_render(|f| {
@@ -958,7 +955,6 @@ fn warped_exposure_is_identical_at_one_and_three_threads() {
             &frame.depth_mm,
             &pose,
             &subposes,
-            camera.far_mm as f32,
         )
     };
     let in_pool = |threads| {
@@ -995,4 +991,69 @@ fn blur_length_from_rays_equals_blur_length() {
         let got = blur_length_px_from_rays(&camera.lens(), &rays, &frame.depth_mm, &open, &close);
         assert_eq!(got.to_bits(), want.to_bits(), "{got} vs {want}");
     }
+}
+
+/// Pixels that saw nothing (here the corners past the bronchoscope lens's valid region) keep
+/// their bytes, and the wall pixels beside them are not darkened by their black.
+#[test]
+fn warped_exposure_leaves_what_saw_nothing_and_does_not_darken_its_edge() {
+    let frame = test_frame();
+    let camera = camera();
+    let rays = RayTable::new(&camera);
+    let pose = Pose::new(Quat::from_rotation_y(0.5), Vec3::new(6.5, 0.0, 10.0));
+    // A pan: the scene slides sideways across the corners' edge.
+    let subposes: Vec<Pose> = (0..5)
+        .map(|k| {
+            let f = k as f32 / 4.0 - 0.5;
+            pose.compose(&Pose::new(Quat::from_rotation_y(0.2 * f), Vec3::ZERO))
+        })
+        .collect();
+    let warped = warp_exposure(
+        &camera.lens(),
+        &rays,
+        &frame.rgb,
+        &frame.depth_mm,
+        &pose,
+        &subposes,
+    );
+    let w = camera.width as usize;
+    let sees = |i: usize| frame.depth_mm[i] > 0.0;
+    let nothing: Vec<usize> = (0..w * w).filter(|&i| !sees(i)).collect();
+    assert!(
+        nothing.len() > 20,
+        "the corners see nothing: {}",
+        nothing.len()
+    );
+    for &i in &nothing {
+        assert_eq!(warped[3 * i..3 * i + 3], frame.rgb[i], "pixel {i}");
+    }
+    // Wall pixels with a blind 4-neighbour: their brightness stays (measured 328.5 against
+    // 328.75, the sum of a pixel's bytes), where lending the black darkened them to 286.6.
+    let edge: Vec<usize> = (0..w * w)
+        .filter(|&i| {
+            let (u, v) = (i % w, i / w);
+            sees(i)
+                && [(0, 1), (2, 1), (1, 0), (1, 2)].iter().any(|&(du, dv)| {
+                    let (x, y) = ((u + du).wrapping_sub(1), (v + dv).wrapping_sub(1));
+                    x < w && y < w && !sees(y * w + x)
+                })
+        })
+        .collect();
+    assert!(edge.len() > 10, "{} edge pixels", edge.len());
+    let mean = |bytes: &[u8]| {
+        edge.iter()
+            .map(|&i| {
+                bytes[3 * i..3 * i + 3]
+                    .iter()
+                    .map(|&b| f64::from(b))
+                    .sum::<f64>()
+            })
+            .sum::<f64>()
+            / edge.len() as f64
+    };
+    let (after, before) = (mean(&warped), mean(frame.rgb.as_flattened()));
+    assert!(
+        after > 0.95 * before,
+        "edge brightness {after:.1} against {before:.1}"
+    );
 }
