@@ -2,7 +2,7 @@
 
 use std::sync::OnceLock;
 
-use glam::{Vec2, Vec3, Vec4};
+use glam::{Affine3A, Vec2, Vec3, Vec4};
 use rayon::prelude::*;
 
 use crate::camera::{Camera, Lens, RayTable};
@@ -225,12 +225,17 @@ pub fn warp_exposure(
         .map(|sub| {
             (sub != world_from_camera).then(|| {
                 let sub_from_clean = sub.inverse().compose(world_from_camera);
+                // As a matrix: a quarter of the quaternion rotation's arithmetic per point.
+                let sub_from_clean = Affine3A::from_rotation_translation(
+                    sub_from_clean.rotation,
+                    sub_from_clean.translation_mm,
+                );
                 let mut flow = vec![Vec4::ZERO; n];
                 flow.par_chunks_mut(w).enumerate().for_each(|(v, row)| {
                     for (u, f) in row.iter_mut().enumerate() {
                         let p = points[v * w + u];
                         if p != Vec3::ZERO
-                            && let Some(q) = lens.project(sub_from_clean.transform_point(p))
+                            && let Some(q) = lens.project(sub_from_clean.transform_point3(p))
                         {
                             let d = q - Vec2::new(u as f32, v as f32);
                             *f = Vec4::new(d.x, d.y, 1.0, 0.0);
