@@ -52,26 +52,15 @@ fn main() -> anyhow::Result<()> {
             continue;
         }
         let clean = renderer.render(&world, &[pose], Channels::ALL)?.remove(0);
-        let clock = Instant::now();
-        let rendered = accumulate_exposure(
-            &world,
-            &renderer,
-            &clean,
-            &pose,
-            &subposes,
-            SubframeSource::Render,
-        )?;
-        render_s += clock.elapsed().as_secs_f64();
-        let clock = Instant::now();
-        let warped = accumulate_exposure(
-            &world,
-            &renderer,
-            &clean,
-            &pose,
-            &subposes,
-            SubframeSource::Warp,
-        )?;
-        warp_s += clock.elapsed().as_secs_f64();
+        let exposure = |source| -> anyhow::Result<(Vec<u8>, f64)> {
+            let clock = Instant::now();
+            let bytes = accumulate_exposure(&world, &renderer, &clean, &pose, &subposes, source)?;
+            Ok((bytes, clock.elapsed().as_secs_f64()))
+        };
+        let (rendered, seconds) = exposure(SubframeSource::Render)?;
+        render_s += seconds;
+        let (warped, seconds) = exposure(SubframeSource::Warp)?;
+        warp_s += seconds;
         let blur_px = blur_length_px(
             &world.camera,
             &clean.depth_mm,

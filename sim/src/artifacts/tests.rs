@@ -51,9 +51,27 @@ fn test_frame() -> &'static Frame {
         )
         .expect("valid");
         let renderer = CpuRenderer::new(&camera()).expect("valid");
-        let pose = Pose::new(Quat::from_rotation_y(0.5), Vec3::new(6.5, 0.0, 10.0));
-        renderer.render(&scene, &pose, Channels::ALL)
+        renderer.render(&scene, &test_pose(), Channels::ALL)
     })
+}
+
+/// Where [`test_frame`] was rendered from.
+fn test_pose() -> Pose {
+    Pose::new(Quat::from_rotation_y(0.5), Vec3::new(6.5, 0.0, 10.0))
+}
+
+/// [`test_frame`]'s exposure over `subposes`, warped.
+fn warp_test_frame(subposes: &[Pose]) -> Vec<u8> {
+    let frame = test_frame();
+    let camera = camera();
+    warp_exposure(
+        &camera.lens(),
+        &RayTable::new(&camera),
+        &frame.rgb,
+        &frame.depth_mm,
+        &test_pose(),
+        subposes,
+    )
 }
 
 #[test]
@@ -834,18 +852,10 @@ fn warped_exposure_of_a_sideways_move_is_the_mean_of_shifted_frames() {
 
 #[test]
 fn warped_exposure_at_the_frames_own_pose_is_the_clean_frame() {
-    let frame = test_frame();
-    let camera = camera();
-    let pose = Pose::new(Quat::from_rotation_y(0.5), Vec3::new(6.5, 0.0, 10.0));
-    let warped = warp_exposure(
-        &camera.lens(),
-        &RayTable::new(&camera),
-        &frame.rgb,
-        &frame.depth_mm,
-        &pose,
-        &[pose; 3],
+    assert_eq!(
+        warp_test_frame(&[test_pose(); 3]),
+        test_frame().rgb.as_flattened()
     );
-    assert_eq!(warped, frame.rgb.as_flattened());
 }
 
 /// The warped and the rendered exposure of a move inside a cylinder (128×128 bronchoscope
@@ -939,36 +949,22 @@ fn warped_exposure_of_a_move_is_close_to_rendered_sub_frames() {
 
 #[test]
 fn warped_exposure_is_identical_at_one_and_three_threads() {
-    let frame = test_frame();
-    let camera = camera();
-    let rays = RayTable::new(&camera);
-    let pose = Pose::new(Quat::from_rotation_y(0.5), Vec3::new(6.5, 0.0, 10.0));
     let subposes: Vec<Pose> = sideways_subposes(0.8, 4)
         .iter()
-        .map(|s| pose.compose(s))
+        .map(|s| test_pose().compose(s))
         .collect();
-    let warp = || {
-        warp_exposure(
-            &camera.lens(),
-            &rays,
-            &frame.rgb,
-            &frame.depth_mm,
-            &pose,
-            &subposes,
-        )
-    };
     let in_pool = |threads| {
         rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
             .expect("pool")
-            .install(warp)
+            .install(|| warp_test_frame(&subposes))
     };
     let one = in_pool(1);
     assert_eq!(one, in_pool(3));
     assert_ne!(
         one,
-        frame.rgb.as_flattened(),
+        test_frame().rgb.as_flattened(),
         "the move must blur the frame"
     );
 }
@@ -978,7 +974,7 @@ fn blur_length_from_rays_equals_blur_length() {
     let frame = test_frame();
     let camera = camera();
     let rays = RayTable::new(&camera);
-    let open = Pose::new(Quat::from_rotation_y(0.5), Vec3::new(6.5, 0.0, 10.0));
+    let open = test_pose();
     for close in [
         open.compose(&Pose::new(
             Quat::from_rotation_x(0.04),
@@ -998,25 +994,15 @@ fn blur_length_from_rays_equals_blur_length() {
 #[test]
 fn warped_exposure_leaves_what_saw_nothing_and_does_not_darken_its_edge() {
     let frame = test_frame();
-    let camera = camera();
-    let rays = RayTable::new(&camera);
-    let pose = Pose::new(Quat::from_rotation_y(0.5), Vec3::new(6.5, 0.0, 10.0));
     // A pan: the scene slides sideways across the corners' edge.
     let subposes: Vec<Pose> = (0..5)
         .map(|k| {
             let f = k as f32 / 4.0 - 0.5;
-            pose.compose(&Pose::new(Quat::from_rotation_y(0.2 * f), Vec3::ZERO))
+            test_pose().compose(&Pose::new(Quat::from_rotation_y(0.2 * f), Vec3::ZERO))
         })
         .collect();
-    let warped = warp_exposure(
-        &camera.lens(),
-        &rays,
-        &frame.rgb,
-        &frame.depth_mm,
-        &pose,
-        &subposes,
-    );
-    let w = camera.width as usize;
+    let warped = warp_test_frame(&subposes);
+    let w = camera().width as usize;
     let sees = |i: usize| frame.depth_mm[i] > 0.0;
     let nothing: Vec<usize> = (0..w * w).filter(|&i| !sees(i)).collect();
     assert!(
