@@ -31,7 +31,7 @@ use serde::{Deserialize, Serialize};
 use crate::output::{DepthFormat, NormalsFormat, OutputFile};
 use crate::render::{Backend, Channel};
 use crate::simulate::{
-    Exposure, PatientWorld, Renderer, SimulateError, StageTimes, patient_seed, simulate_frame,
+    PatientWorld, Renderer, SimulateError, StageTimes, patient_seed, simulate_frame,
 };
 use crate::{Problem, Scenario};
 
@@ -235,13 +235,7 @@ impl FrameWriter<'_> {
         index: usize,
     ) -> Result<EncodedFrame, GenerateError> {
         let render = &self.scenario.render;
-        let sim = simulate_frame(
-            world,
-            renderer,
-            index,
-            &Exposure::of(render),
-            &self.thresholds,
-        )?;
+        let sim = simulate_frame(world, renderer, index, render, &self.thresholds)?;
         let record = FrameRecord {
             index,
             t: sim.sample.t_s,

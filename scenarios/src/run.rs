@@ -27,9 +27,7 @@ use crate::cues::Clip;
 use crate::expect::{ExpectSpec, Miss, Observed};
 use crate::output::check_out_dir;
 use crate::render::Backend;
-use crate::simulate::{
-    Exposure, PatientWorld, Renderer, SimFrame, SimulateError, simulate_frame_with,
-};
+use crate::simulate::{PatientWorld, Renderer, SimFrame, SimulateError, simulate_frame_with};
 use crate::{Problem, Scenario};
 
 /// Switches that turn the scenario's tracker into an ablation, as the command line gives them.
@@ -483,7 +481,7 @@ pub fn fly(
                             &world,
                             &renderer,
                             i,
-                            &Exposure::of(&scenario.render),
+                            &scenario.render,
                             &thresholds,
                             needs_rgb,
                         )

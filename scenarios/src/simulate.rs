@@ -379,37 +379,16 @@ pub fn accumulate_exposure(
     ))
 }
 
-/// How frames are exposed: the `[render]` section's shutter and sub-frames.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Exposure {
-    /// Base exposure time, seconds (artifact events may lengthen it).
-    pub shutter_s: f64,
-    /// Sub-frames averaged over the exposure (below 2: sharp frames).
-    pub subframes: u32,
-    /// How the sub-frames are made.
-    pub source: SubframeSource,
-}
-
-impl Exposure {
-    /// The exposure a scenario's `[render]` section asks for.
-    pub fn of(render: &RenderSpec) -> Exposure {
-        Exposure {
-            shutter_s: render.shutter_s,
-            subframes: render.subframes,
-            source: render.subframe_source,
-        }
-    }
-}
-
-/// Simulates frame `index` of the world's flight with the given exposure.
+/// Simulates frame `index` of the world's flight, exposed as `render` says (shutter, sub-frames
+/// and how they are made).
 pub fn simulate_frame(
     world: &PatientWorld,
     renderer: &Renderer,
     index: usize,
-    exposure: &Exposure,
+    render: &RenderSpec,
     thresholds: &DegradedThresholds,
 ) -> Result<SimFrame, SimulateError> {
-    simulate_frame_with(world, renderer, index, exposure, thresholds, true)
+    simulate_frame_with(world, renderer, index, render, thresholds, true)
 }
 
 /// [`simulate_frame`], optionally without rendering the exposure's sub-frames. Without them
@@ -420,7 +399,7 @@ pub fn simulate_frame_with(
     world: &PatientWorld,
     renderer: &Renderer,
     index: usize,
-    exposure: &Exposure,
+    render: &RenderSpec,
     thresholds: &DegradedThresholds,
     accumulate_rgb: bool,
 ) -> Result<SimFrame, SimulateError> {
@@ -435,28 +414,31 @@ pub fn simulate_frame_with(
         .ok_or_else(|| SimulateError::Render("no frame rendered".to_owned()))?;
     times.render_ms = ms_since(clock);
     let clock = std::time::Instant::now();
-    let subposes = world.subframe_poses(index, exposure.shutter_s, exposure.subframes);
-    let (blurred, blur_px) = if subposes.is_empty() {
-        (None, 0.0)
-    } else if !accumulate_rgb {
-        let blur = artifacts::blur_length_px_from_rays(
-            &world.camera.lens(),
-            renderer.rays(),
-            &clean.depth_mm,
-            &subposes[0],
-            &subposes[subposes.len() - 1],
-        );
-        (None, blur)
-    } else {
-        let acc = accumulate_exposure(world, renderer, &clean, &pose, &subposes, exposure.source)?;
-        let blur = artifacts::blur_length_px_from_rays(
-            &world.camera.lens(),
-            renderer.rays(),
-            &clean.depth_mm,
-            &subposes[0],
-            &subposes[subposes.len() - 1],
-        );
-        (Some(acc), blur)
+    let subposes = world.subframe_poses(index, render.shutter_s, render.subframes);
+    let (blurred, blur_px) = match (subposes.first(), subposes.last()) {
+        (Some(open), Some(close)) => {
+            let blur = artifacts::blur_length_px_from_rays(
+                &world.camera.lens(),
+                renderer.rays(),
+                &clean.depth_mm,
+                open,
+                close,
+            );
+            let acc = if accumulate_rgb {
+                Some(accumulate_exposure(
+                    world,
+                    renderer,
+                    &clean,
+                    &pose,
+                    &subposes,
+                    render.subframe_source,
+                )?)
+            } else {
+                None
+            };
+            (acc, blur)
+        }
+        _ => (None, 0.0),
     };
     times.blur_ms = ms_since(clock);
     let clock = std::time::Instant::now();

@@ -169,12 +169,13 @@ const WARP_STEPS: usize = 1;
 /// weight in either interpolation, nor do points that leave the lens's valid region, so no edge
 /// is darkened by the black beside it. A sub-frame pose equal to the frame's is the clean frame
 /// itself. What a re-render would add and this does not: parallax fill at depth edges (the warp
-/// stretches the nearer side over what it uncovers) and the specular highlight moving with the
-/// light rather than with the wall.
+/// stretches the nearer side over what it uncovers), the shading of a light that moves with the
+/// tip (highlights included), and the vignetting, which stays with the sensor.
 ///
 /// `rays` and `clean_rgb`/`depth_mm` are `width × height` of the same camera as `lens`; the
-/// result is `width × height × 3` sRGB bytes. Rows are independent, so the result does not
-/// depend on threads.
+/// result is `width × height × 3` sRGB bytes (the clean bytes when there are no sub-frames or
+/// the buffers are shorter than that). Rows are independent, so the result does not depend on
+/// threads.
 pub fn warp_exposure(
     lens: &Lens,
     rays: &RayTable,
@@ -234,7 +235,7 @@ pub fn warp_exposure(
                 flow.par_chunks_mut(w).enumerate().for_each(|(v, row)| {
                     for (u, f) in row.iter_mut().enumerate() {
                         let p = points[v * w + u];
-                        if p != Vec3::ZERO
+                        if linear[v * w + u].w > 0.0
                             && let Some(q) = lens.project(sub_from_clean.transform_point3(p))
                         {
                             let d = q - Vec2::new(u as f32, v as f32);
