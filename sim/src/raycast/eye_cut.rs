@@ -53,6 +53,11 @@ impl EyeCut {
         self.usable
     }
 
+    /// The packed cut, nearest box first, when rays can start from it.
+    pub(super) fn packed(&self) -> Option<&[WideNode]> {
+        self.usable.then(|| &self.nodes[..self.len])
+    }
+
     /// Children in the cut (0 when it is not usable).
     pub fn children(&self) -> usize {
         self.nodes[..self.len]

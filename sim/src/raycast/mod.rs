@@ -22,6 +22,7 @@
 //! # Ok::<(), bronchosim::raycast::RaycastError>(())
 //! ```
 
+mod batch;
 mod bvh;
 mod eye_cut;
 mod primary;
@@ -30,6 +31,7 @@ mod triangle;
 mod wide;
 mod wide_traverse;
 
+pub use batch::RayBatch;
 pub use bvh::{Bvh, BvhNode, BvhTriangle, MAX_DEPTH};
 pub use eye_cut::EyeCut;
 pub use primary::{MIN_GRID_Z, PrimaryGrid, PrimaryView};

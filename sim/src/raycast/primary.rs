@@ -21,7 +21,7 @@ use rayon::prelude::*;
 use wide::f32x4;
 
 use super::triangle::RayShear;
-use super::{Bvh, BvhNode, EyeCut, Hit, STACK};
+use super::{Bvh, BvhNode, EyeCut, Hit, RayBatch, STACK};
 
 /// Unit rays with a smaller camera-frame z (more than ≈ 75° off axis) stay out of the grid: their
 /// pinhole coordinates grow without bound towards 90°, which would stretch the grid. They are
@@ -81,6 +81,22 @@ impl PrimaryView {
         let inv_z = 1.0 / d.z;
         bvh.intersect_range(
             self.origin_mm,
+            self.world_from_camera * d,
+            self.near_mm * inv_z,
+            self.far_mm * inv_z,
+        )
+    }
+
+    /// Adds one pixel's unit camera ray `d` to `batch` (reset to this eye) with the clip range
+    /// [`Self::cast`] gives it, so that [`Bvh::intersect_batch`] finds the same hit; a pixel
+    /// that sees nothing gets a ray that never hits. Returns the ray's index.
+    #[inline]
+    pub fn push_ray(&self, batch: &mut RayBatch, d: Vec3) -> usize {
+        if !usable(d) {
+            return batch.push_none();
+        }
+        let inv_z = 1.0 / d.z;
+        batch.push(
             self.world_from_camera * d,
             self.near_mm * inv_z,
             self.far_mm * inv_z,

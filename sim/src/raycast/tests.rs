@@ -731,3 +731,152 @@ fn primary_hits_do_not_depend_on_the_strip_count() {
     }
     assert!(seeing >= 3, "only {seeing} of 6 poses see the wall");
 }
+
+/// `batch` filled with `rays` random rays from `eye` (some with clip ranges, some pixels without
+/// a ray, some zero or NaN directions); returns each ray's direction and range (`None` for a
+/// pixel without a ray).
+fn fill_batch(
+    batch: &mut RayBatch,
+    eye: Vec3,
+    rays: usize,
+    rng: &mut impl Rng,
+) -> Vec<Option<(Vec3, f32, f32)>> {
+    batch.reset(eye);
+    (0..rays)
+        .map(|k| {
+            if k % 17 == 16 {
+                assert_eq!(batch.push_none(), k);
+                return None;
+            }
+            let dir = match k % 23 {
+                21 => Vec3::ZERO,
+                22 => Vec3::new(f32::NAN, 0.0, 1.0),
+                // Axis-aligned: zero direction components on slab planes.
+                20 => [Vec3::X, -Vec3::Y, Vec3::Z][k % 3],
+                _ => random_unit(rng) * rng.random_range(0.5..2.0),
+            };
+            let t_min = if k % 3 == 0 {
+                rng.random_range(0.0..5.0)
+            } else {
+                0.0
+            };
+            let t_max = if k % 4 == 0 {
+                rng.random_range(1.0..30.0)
+            } else {
+                1e4
+            };
+            assert_eq!(batch.push(dir, t_min, t_max), k);
+            Some((dir, t_min, t_max))
+        })
+        .collect()
+}
+
+#[test]
+fn batched_rays_equal_single_rays() {
+    // Many eyes (near the wall inside the lumens, anywhere in the box, outside it), one batch
+    // reused for all of them: every ray's hit must be the single-ray traversal's, bit for bit.
+    let (mesh, bvh) = grown_mesh();
+    let mut rng = seed::stream(1, "test.raycast.batch", 0);
+    let (_, hi) = bvh.bounds_mm();
+    let mut batch = RayBatch::new();
+    let mut hits = 0;
+    for i in 0..200 {
+        let eye = if i % 10 == 9 {
+            hi + random_unit(&mut rng).abs() * rng.random_range(1.0..20.0)
+        } else {
+            parity_origin(mesh, bvh, &mut rng, i)
+        };
+        let rays = fill_batch(&mut batch, eye, 1 + (i * 37) % 300, &mut rng);
+        bvh.intersect_batch(&mut batch);
+        assert_eq!(batch.len(), rays.len());
+        for (k, ray) in rays.iter().enumerate() {
+            let single = ray
+                .and_then(|(dir, t_min, t_max)| bvh.intersect_range_binary(eye, dir, t_min, t_max));
+            assert_eq!(batch.hit(k), single, "eye {i} ray {k}");
+            hits += usize::from(single.is_some());
+        }
+        assert_eq!(batch.hit(rays.len()), None);
+    }
+    // The test means something only if most rays hit walls.
+    assert!(hits > 10_000, "{hits} rays hit");
+}
+
+#[test]
+fn batched_rays_equal_single_rays_on_analytic_meshes() {
+    let mut rng = seed::stream(1, "test.raycast.batch.analytic", 0);
+    let mut batch = RayBatch::new();
+    for mesh in [
+        closed_cylinder(5.0, 20.0, 32, 8, 0),
+        y_bifurcation(4.0, 30.0, 24, 1.0),
+        tube_network(9.0, 60.0, 4, 24, 0.5),
+    ] {
+        let bvh = Bvh::new(&mesh).expect("builds");
+        let (lo, hi) = bvh.bounds_mm();
+        for i in 0..20 {
+            let eye = lo + (hi - lo) * Vec3::new(rng.random(), rng.random(), rng.random());
+            let rays = fill_batch(&mut batch, eye, 257, &mut rng);
+            bvh.intersect_batch(&mut batch);
+            for (k, ray) in rays.iter().enumerate() {
+                let single = ray.and_then(|(dir, t_min, t_max)| {
+                    bvh.intersect_range_binary(eye, dir, t_min, t_max)
+                });
+                assert_eq!(batch.hit(k), single, "eye {i} ray {k}");
+            }
+        }
+    }
+}
+
+#[test]
+fn a_batch_whose_eye_the_cut_cannot_serve_casts_from_the_root() {
+    // Hundreds of large triangles around the origin: every leaf box holds the eye, so the cut
+    // overflows and the batch falls back to single rays from the root.
+    let mut rng = seed::stream(1, "test.raycast.batch.overflow", 0);
+    let mut positions_mm = Vec::new();
+    for _ in 0..600 {
+        let centre = random_unit(&mut rng) * rng.random_range(5.0..10.0);
+        for _ in 0..3 {
+            positions_mm.push(centre + random_unit(&mut rng) * 12.0);
+        }
+    }
+    let n = positions_mm.len();
+    let mesh = TriMesh {
+        normals: vec![Vec3::Z; n],
+        branch_ids: vec![0; n],
+        surface_coords: vec![[0.0, 0.0]; n],
+        triangles: (0..n as u32 / 3)
+            .map(|t| [3 * t, 3 * t + 1, 3 * t + 2])
+            .collect(),
+        positions_mm,
+    };
+    let bvh = Bvh::new(&mesh).expect("builds");
+    let eye = Vec3::new(0.1, -0.2, 0.3);
+    assert!(!bvh.eye_cut(eye).is_usable());
+    let mut batch = RayBatch::new();
+    let rays = fill_batch(&mut batch, eye, 200, &mut rng);
+    bvh.intersect_batch(&mut batch);
+    let mut hits = 0;
+    for (k, ray) in rays.iter().enumerate() {
+        let single =
+            ray.and_then(|(dir, t_min, t_max)| bvh.intersect_range_binary(eye, dir, t_min, t_max));
+        assert_eq!(batch.hit(k), single, "ray {k}");
+        hits += usize::from(single.is_some());
+    }
+    assert!(hits > 100, "{hits} of 200 rays hit");
+}
+
+#[test]
+fn a_batch_from_a_non_finite_eye_hits_nothing() {
+    let (_, bvh) = grown_mesh();
+    let mut batch = RayBatch::new();
+    for eye in [Vec3::NAN, Vec3::new(0.0, f32::INFINITY, 0.0)] {
+        batch.reset(eye);
+        batch.push(Vec3::Z, 0.0, 1e4);
+        batch.push(-Vec3::X, 0.0, 1e4);
+        bvh.intersect_batch(&mut batch);
+        assert_eq!((batch.hit(0), batch.hit(1)), (None, None));
+    }
+    // An empty batch is fine too.
+    batch.reset(Vec3::ZERO);
+    assert!(batch.is_empty());
+    bvh.intersect_batch(&mut batch);
+}

@@ -52,6 +52,11 @@ impl WatertightRay {
         }
     }
 
+    /// The ray from `origin` whose direction `shear` was prepared from.
+    pub fn with_shear(origin: Vec3, shear: RayShear) -> Self {
+        Self { origin, shear }
+    }
+
     /// Intersects the triangle `(a, b, c)` (either side), accepting `t` in `(t_min, t_max]` (the
     /// closed upper end lets closest-hit searches break exact ties by triangle index).
     /// Edges and vertices shared by two triangles are never missed by both (the test is

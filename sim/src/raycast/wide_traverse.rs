@@ -108,11 +108,8 @@ impl Bvh {
         stack: &mut [Pending],
         cut: &[WideNode],
     ) -> Option<Hit> {
-        let nodes = &self.wide.nodes;
         let lanes = RayLanes::new(ray.origin.to_array(), ray.inv_dir.to_array());
         let t_min4 = f32x4::splat(t_min);
-        let mut best_t = t_max;
-        let mut best: Option<(u32, f32, f32)> = None;
         let mut sp = 0usize;
         let (mut child, mut count) = (0u32, 0u32);
         if !cut.is_empty() {
@@ -134,6 +131,38 @@ impl Bvh {
             child = stack[sp].child;
             count = stack[sp].count;
         }
+        let (best_t, best) =
+            self.walk_wide(ray, &lanes, t_min, t_max, None, stack, sp, child, count);
+        best.map(|(triangle, u, v)| Hit {
+            t_mm: best_t,
+            triangle,
+            u,
+            v,
+        })
+    }
+
+    /// The single-ray walk below one item of the wide tree (node `child` when `count == 0`, else
+    /// a leaf's triangles), then below the `sp` items already on `stack`: the best hit found
+    /// with `t_min < t ≤ best_t`, starting from `best` (the closest-hit tie rule as elsewhere).
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the walk's whole state, passed in registers"
+    )]
+    #[inline(always)]
+    pub(super) fn walk_wide(
+        &self,
+        ray: &PreparedRay,
+        lanes: &RayLanes,
+        t_min: f32,
+        mut best_t: f32,
+        mut best: Option<(u32, f32, f32)>,
+        stack: &mut [Pending],
+        mut sp: usize,
+        mut child: u32,
+        mut count: u32,
+    ) -> (f32, Option<(u32, f32, f32)>) {
+        let nodes = &self.wide.nodes;
+        let t_min4 = f32x4::splat(t_min);
         loop {
             if count > 0 {
                 let first = child as usize;
@@ -148,7 +177,7 @@ impl Bvh {
                 }
             } else {
                 let node: &WideNode = &nodes[child as usize];
-                let (near4, mask) = enter4(node, &lanes, t_min4, best_t);
+                let (near4, mask) = enter4(node, lanes, t_min4, best_t);
                 if mask != 0 {
                     let near = near4.to_array();
                     let i = mask.trailing_zeros() as usize;
@@ -183,12 +212,7 @@ impl Bvh {
             // Pop the next child the ray may still reach before the best hit.
             loop {
                 if sp == 0 {
-                    return best.map(|(triangle, u, v)| Hit {
-                        t_mm: best_t,
-                        triangle,
-                        u,
-                        v,
-                    });
+                    return (best_t, best);
                 }
                 sp -= 1;
                 let next = stack[sp];

@@ -3,7 +3,9 @@
 //! Both find each pixel's closest hit with the BVH and the watertight ray/triangle test. A frame
 //! of 80×80 pixels or more (`PRIMARY_MIN_PIXELS`) walks the tree once for all its rays
 //! ([`Bvh::primary_hits`](crate::raycast::Bvh::primary_hits)); smaller frames cast 4×4 packets,
-//! and the tracker's small grids single rays. All three give the same hits bit for bit.
+//! and the tracker's small grids walk the tree once with lists of rays
+//! ([`Bvh::intersect_batch`](crate::raycast::Bvh::intersect_batch)). All three give the same hits
+//! bit for bit.
 
 use glam::{Mat3, Vec3};
 use rayon::prelude::*;
@@ -12,15 +14,16 @@ use super::shading::{cartilage_ring, encode_srgb8, mucosa_albedo, vignetting, we
 use super::{Channels, Frame, RenderError, Scene};
 use crate::camera::{Camera, RayTable};
 use crate::pose::Pose;
-use crate::raycast::{Hit, PACKET_SIZE, PrimaryGrid, PrimaryView};
+use crate::raycast::{Hit, PACKET_SIZE, PrimaryGrid, PrimaryView, RayBatch};
 
 /// Pixel rows per parallel work item, and the side of the square ray packets within them
 /// (4×4 measured faster than 2×2 and no slower than 8×8 on the adult airway at 256×256).
 const TILE: usize = 4;
 const _: () = assert!(TILE * TILE == PACKET_SIZE);
 
-/// Narrowest image that [`DepthRenderer`] casts in packets; narrower ones cast single rays on
-/// the wide tree, which measured faster there. CPU ms per frame on one thread, trachea poses,
+/// Narrowest image that [`DepthRenderer`] casts in packets; narrower ones walk the wide tree
+/// with lists of rays. Single rays on the wide tree (what the lists replaced) measured faster
+/// than packets there. CPU ms per frame on one thread, trachea poses,
 /// `RENDER_AB=<side>` in `sim/benches/render.rs`, single rays against packets: 16×16 0.32 / 0.49,
 /// 32×32 1.17 / 1.53, 64×64 4.63 / 4.16, 128×128 16.8 / 11.6, 256×256 63 / 35.
 const PACKET_MIN_WIDTH: usize = 48;
@@ -308,6 +311,12 @@ impl CpuRenderer {
     }
 }
 
+thread_local! {
+    /// Each thread's rays for [`DepthRenderer`]: the tracker renders candidate poses on many
+    /// threads through one renderer, and a batch reused per thread keeps calls allocation-free.
+    static BATCH: std::cell::RefCell<RayBatch> = std::cell::RefCell::new(RayBatch::new());
+}
+
 /// The tracker's fast path: depth (and optionally branch ids) for one pose into caller-owned
 /// buffers, single-threaded and allocation-free (the tracker parallelises over candidate poses
 /// itself). Same rays, clipping and conventions as [`CpuRenderer`], so its depth equals the CPU
@@ -371,33 +380,42 @@ impl DepthRenderer {
             self.render_packets(scene, &eye, depth_mm, branch_ids);
             return Ok(());
         }
-        // Small grids cast single rays on the wide tree: neighbouring rays are ≈ 4–8° apart
-        // at 16×16 and 32×32, too far for a packet to share nodes (see `PACKET_MIN_WIDTH`).
-        // Every ray starts at the eye: the boxes around it are worked out once, not per ray.
-        let mut cut = scene.bvh.eye_cut(eye.origin_mm);
-        match branch_ids {
-            Some(ids) => {
-                for ((depth, id), d) in depth_mm.iter_mut().zip(ids.iter_mut()).zip(dirs) {
-                    match eye.cast_from(&scene.bvh, &mut cut, *d) {
-                        Some(hit) => {
-                            *depth = hit.t_mm * d.z;
-                            *id = hit_branch(scene, &hit);
-                        }
-                        None => {
-                            *depth = 0.0;
-                            *id = Frame::NO_BRANCH;
+        // Small grids walk the tree once with every ray of the frame (`Bvh::intersect_batch`):
+        // neighbouring rays are ≈ 4–8° apart at 16×16 and 32×32, too far for a packet to share
+        // nodes (see `PACKET_MIN_WIDTH`), but the walk's node tests need no per-ray branching.
+        BATCH.with_borrow_mut(|batch| {
+            batch.reset(eye.origin_mm);
+            for d in dirs {
+                eye.push_ray(batch, *d);
+            }
+            scene.bvh.intersect_batch(batch);
+            match branch_ids {
+                Some(ids) => {
+                    for (i, ((depth, id), d)) in depth_mm
+                        .iter_mut()
+                        .zip(ids.iter_mut())
+                        .zip(dirs)
+                        .enumerate()
+                    {
+                        match batch.hit(i) {
+                            Some(hit) => {
+                                *depth = hit.t_mm * d.z;
+                                *id = hit_branch(scene, &hit);
+                            }
+                            None => {
+                                *depth = 0.0;
+                                *id = Frame::NO_BRANCH;
+                            }
                         }
                     }
                 }
-            }
-            None => {
-                for (depth, d) in depth_mm.iter_mut().zip(dirs) {
-                    *depth = eye
-                        .cast_from(&scene.bvh, &mut cut, *d)
-                        .map_or(0.0, |h| h.t_mm * d.z);
+                None => {
+                    for (i, (depth, d)) in depth_mm.iter_mut().zip(dirs).enumerate() {
+                        *depth = batch.hit(i).map_or(0.0, |h| h.t_mm * d.z);
+                    }
                 }
             }
-        }
+        });
         Ok(())
     }
 

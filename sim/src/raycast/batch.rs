@@ -1,0 +1,363 @@
+//! Closest hits of a whole frame of rays from one eye, found in one walk of the wide tree.
+//!
+//! A single ray's descent costs about 45 cycles a node, half of it mispredicted branches: which
+//! children the ray enters, and in which order, changes from node to node (`docs/benchmarks.md`,
+//! sessions 17–19). A frame's rays share their origin, so [`Bvh::intersect_batch`] walks the tree
+//! once, carrying the list of rays that enter each box. A node's test then runs over its list in
+//! a loop whose branches do not depend on the rays: every ray's four entry parameters are written
+//! to the four children's lists and the list lengths advance by the entered bits. The box corners
+//! relative to the eye are computed once a node, a triangle's corners once a leaf.
+//!
+//! The answers are [`Bvh::intersect_range`]'s bit for bit. Each ray sees the same slab and
+//! triangle arithmetic; a box is skipped only when the ray misses it or enters it beyond its best
+//! hit so far (widened by `1 + 2γ₃` like the far ends, so rounding never skips the box of the
+//! closest hit); and the closest-hit tie rule (lowest source triangle) does not depend on the
+//! order in which leaves are visited.
+
+use glam::Vec3;
+use wide::f32x4;
+
+use super::triangle::{RayShear, WatertightRay};
+use super::wide::{RayLanes, WIDTH, WideNode, enter4};
+use super::wide_traverse::{Pending as WalkPending, SMALL_STACK};
+use super::{Bvh, GAMMA3, Hit, PreparedRay};
+
+/// Rays in a box's list at or below which each goes on alone (the single-ray walk) rather than
+/// in lists: near the leaves a list holds one or two rays, and its bookkeeping (a stack entry,
+/// a filter pass, four list slots) then costs more than the mispredicted branches it saves.
+/// The tracker's 32×32 fast path on the bench's trachea poses, one thread, ms a call
+/// (`fast_path_32`, the same binary with the threshold read from a variable): always in lists
+/// 0.346, 0.347; 1 ray 0.331; 2 rays 0.328, 0.327; 3 rays 0.317; 4 rays 0.317, 0.319, 0.330;
+/// 6 rays 0.329; 8 rays 0.322. The single-ray walk from the cut measured 0.377–0.381.
+const ALONE_MAX: usize = 3;
+
+/// No triangle: the best-hit slot of a ray that has not hit yet.
+const NONE: u32 = u32::MAX;
+
+/// A ray waiting in a box's list: its index in the batch and its entry parameter into the box.
+#[derive(Clone, Copy, Debug)]
+struct Entry {
+    ray: u32,
+    t_enter: f32,
+}
+
+impl Entry {
+    const ZERO: Entry = Entry {
+        ray: 0,
+        t_enter: 0.0,
+    };
+}
+
+/// A box waiting on the walk's stack: a node (`count == 0`) or a leaf's triangles, the list of
+/// rays that enter it (`arena[start .. start + len]`), and the arena's top when its siblings'
+/// lists were written (what may be freed once it is popped).
+#[derive(Clone, Copy, Debug)]
+struct Pending {
+    child: u32,
+    count: u32,
+    start: u32,
+    len: u32,
+    group_end: u32,
+}
+
+/// What a node test reads of a ray and what a hit updates, in one 32-byte record (two a cache
+/// line) so that a list's rays cost one line each.
+#[derive(Clone, Copy, Debug)]
+struct RayState {
+    inv_dir: [f32; 3],
+    t_min: f32,
+    best_t: f32,
+    best_triangle: u32,
+    best_uv: [f32; 2],
+}
+
+impl RayState {
+    /// Records a hit of `triangle` at `t ≤ best_t` if it is the closest so far (ties: the lower
+    /// source index, as in the single-ray traversals).
+    #[inline(always)]
+    fn offer(&mut self, triangle: u32, t: f32, u: f32, v: f32) {
+        if t < self.best_t || triangle < self.best_triangle {
+            self.best_t = t;
+            self.best_triangle = triangle;
+            self.best_uv = [u, v];
+        }
+    }
+
+    /// The best hit so far in the single-ray walk's form.
+    fn best(&self) -> Option<(u32, f32, f32)> {
+        (self.best_triangle != NONE).then_some((
+            self.best_triangle,
+            self.best_uv[0],
+            self.best_uv[1],
+        ))
+    }
+}
+
+/// Rays from one eye and the buffers [`Bvh::intersect_batch`] walks them with. Reused from frame
+/// to frame, it allocates only while it grows to the largest frame it has seen.
+#[derive(Clone, Debug, Default)]
+pub struct RayBatch {
+    origin: Vec3,
+    rays: Vec<RayState>,
+    /// Each ray's watertight shear; `None` for a ray that never hits.
+    shear: Vec<Option<RayShear>>,
+    /// The boxes' ray lists, stacked as the walk goes down.
+    arena: Vec<Entry>,
+    stack: Vec<Pending>,
+}
+
+impl RayBatch {
+    /// An empty batch.
+    pub fn new() -> RayBatch {
+        RayBatch::default()
+    }
+
+    /// Empties the batch for rays from `origin` (world millimetres).
+    pub fn reset(&mut self, origin: Vec3) {
+        self.origin = origin;
+        self.rays.clear();
+        self.shear.clear();
+    }
+
+    /// Adds the ray `origin + t·dir` with `t_min < t ≤ t_max`, as [`Bvh::intersect_range`] takes
+    /// it; a zero or non-finite direction (or origin) never hits. Returns the ray's index.
+    pub fn push(&mut self, dir: Vec3, t_min: f32, t_max: f32) -> usize {
+        let ray = PreparedRay::new(self.origin, dir);
+        self.push_state(
+            ray.map_or([0.0; 3], |r| r.inv_dir.to_array()),
+            t_min,
+            t_max,
+            ray.map(|_| RayShear::new(dir)),
+        )
+    }
+
+    /// Adds a ray that never hits (a pixel without a ray), keeping indices aligned with pixels.
+    pub fn push_none(&mut self) -> usize {
+        self.push_state([0.0; 3], 0.0, 0.0, None)
+    }
+
+    fn push_state(
+        &mut self,
+        inv_dir: [f32; 3],
+        t_min: f32,
+        t_max: f32,
+        shear: Option<RayShear>,
+    ) -> usize {
+        self.rays.push(RayState {
+            inv_dir,
+            t_min,
+            best_t: t_max,
+            best_triangle: NONE,
+            best_uv: [0.0; 2],
+        });
+        self.shear.push(shear);
+        self.shear.len() - 1
+    }
+
+    /// Rays in the batch.
+    pub fn len(&self) -> usize {
+        self.rays.len()
+    }
+
+    /// Whether the batch holds no rays.
+    pub fn is_empty(&self) -> bool {
+        self.rays.is_empty()
+    }
+
+    /// Ray `i`'s closest hit after [`Bvh::intersect_batch`] (`None` before it, for no hit, or for
+    /// an index out of range).
+    pub fn hit(&self, i: usize) -> Option<Hit> {
+        let ray = self.rays.get(i)?;
+        ray.best().map(|(triangle, u, v)| Hit {
+            t_mm: ray.best_t,
+            triangle,
+            u,
+            v,
+        })
+    }
+
+    /// Ray `r` as the single-ray traversals take it (`None` for a ray that never hits).
+    fn prepared(&self, r: usize) -> Option<PreparedRay> {
+        let shear = self.shear[r]?;
+        Some(PreparedRay {
+            origin: self.origin,
+            inv_dir: Vec3::from_array(self.rays[r].inv_dir),
+            tri: WatertightRay::with_shear(self.origin, shear),
+        })
+    }
+}
+
+impl Bvh {
+    /// The closest hit of every ray of `batch` (read them with [`RayBatch::hit`]): the answers of
+    /// [`Bvh::intersect_range`] bit for bit, in one walk of the tree from the eye's cut.
+    pub fn intersect_batch(&self, batch: &mut RayBatch) {
+        let cut = self.eye_cut(batch.origin);
+        let Some(cut_nodes) = cut.packed() else {
+            // An eye the cut cannot serve: one ray at a time from the root.
+            for r in 0..batch.len() {
+                let Some(ray) = batch.prepared(r) else {
+                    continue;
+                };
+                let state = &mut batch.rays[r];
+                if let Some(h) = self.intersect_wide(&ray, state.t_min, state.best_t) {
+                    state.offer(h.triangle, h.t_mm, h.u, h.v);
+                }
+            }
+            return;
+        };
+        let o = batch.origin.to_array();
+        // The first list: every ray that can hit.
+        batch.arena.clear();
+        for (r, shear) in batch.shear.iter().enumerate() {
+            if shear.is_some() {
+                batch.arena.push(Entry {
+                    ray: r as u32,
+                    t_enter: batch.rays[r].t_min,
+                });
+            }
+        }
+        let all = batch.arena.len();
+        batch.stack.clear();
+        // The cut is nearest first; expanded last to first, its first box ends on top.
+        let mut top = all;
+        for node in cut_nodes.iter().rev() {
+            top = expand(batch, node, 0, all, top, o, false);
+        }
+        let widen = 1.0 + 2.0 * GAMMA3;
+        // The cut is usable, so the tree fits the small stack.
+        let mut walk_stack = [WalkPending::ZERO; SMALL_STACK];
+        while let Some(item) = batch.stack.pop() {
+            // Lists above this item's group belong to boxes already done.
+            let top = item.group_end as usize;
+            // Keep the rays that may still reach the box before their best hit (widened as the
+            // far ends are, so rounding never drops the box of the closest hit).
+            let (start, mut len) = (item.start as usize, 0usize);
+            for k in start..start + item.len as usize {
+                let e = batch.arena[k];
+                let best = batch.rays[e.ray as usize].best_t;
+                batch.arena[start + len] = e;
+                len += usize::from(e.t_enter <= best.max(best * widen));
+            }
+            if len == 0 {
+                continue;
+            }
+            if item.count > 0 {
+                let first = item.child as usize;
+                for tri in &self.triangles[first..first + item.count as usize] {
+                    // The corners relative to the eye, rounded as the single-ray test rounds them.
+                    let a = Vec3::from_array(tri.v0) - batch.origin;
+                    let b = Vec3::from_array(tri.v1) - batch.origin;
+                    let c = Vec3::from_array(tri.v2) - batch.origin;
+                    for e in &batch.arena[start..start + len] {
+                        let r = e.ray as usize;
+                        let (Some(shear), state) = (&batch.shear[r], &mut batch.rays[r]) else {
+                            continue;
+                        };
+                        if let Some(h) = shear.intersect(a, b, c, state.t_min, state.best_t) {
+                            state.offer(tri.triangle, h.t, h.u, h.v);
+                        }
+                    }
+                }
+            } else if len <= ALONE_MAX {
+                for k in start..start + len {
+                    let r = batch.arena[k].ray as usize;
+                    let Some(ray) = batch.prepared(r) else {
+                        continue;
+                    };
+                    let state = &mut batch.rays[r];
+                    let lanes = RayLanes::new(o, state.inv_dir);
+                    let (t, best) = self.walk_wide(
+                        &ray,
+                        &lanes,
+                        state.t_min,
+                        state.best_t,
+                        state.best(),
+                        &mut walk_stack,
+                        0,
+                        item.child,
+                        0,
+                    );
+                    if let Some((triangle, u, v)) = best {
+                        state.best_t = t;
+                        state.best_triangle = triangle;
+                        state.best_uv = [u, v];
+                    }
+                }
+            } else {
+                let node = &self.wide.nodes[item.child as usize];
+                expand(batch, node, start, len, top, o, true);
+            }
+        }
+    }
+}
+
+/// Tests the rays `arena[start .. start + len]` against the four children of `node`, writes each
+/// entered child's list above `top` and pushes the children: with `sorted`, nearest (by its
+/// nearest ray's entry) on top; otherwise lane 0 on top (the cut's own order). Returns the
+/// arena's new top.
+fn expand(
+    batch: &mut RayBatch,
+    node: &WideNode,
+    start: usize,
+    len: usize,
+    top: usize,
+    origin: [f32; 3],
+    sorted: bool,
+) -> usize {
+    let group_end = top + WIDTH * len;
+    if batch.arena.len() < group_end {
+        batch.arena.resize(group_end, Entry::ZERO);
+    }
+    let mut count = [0usize; WIDTH];
+    let mut nearest4 = f32x4::splat(f32::INFINITY);
+    for k in start..start + len {
+        let r = batch.arena[k].ray;
+        let state = &batch.rays[r as usize];
+        let lanes = RayLanes::new(origin, state.inv_dir);
+        let (near4, mask) = enter4(node, &lanes, f32x4::splat(state.t_min), state.best_t);
+        let near = near4.to_array();
+        // Every lane is written; only an entered one advances its list.
+        for lane in 0..WIDTH {
+            batch.arena[top + lane * len + count[lane]] = Entry {
+                ray: r,
+                t_enter: near[lane],
+            };
+            count[lane] += ((mask >> lane) & 1) as usize;
+        }
+        let missed = f32x4::from_array(std::array::from_fn(|lane| {
+            if mask & (1 << lane) != 0 {
+                0.0
+            } else {
+                f32::INFINITY
+            }
+        }));
+        nearest4 = nearest4.min(near4 + missed);
+    }
+    let nearest = nearest4.to_array();
+    let mut order = [0usize, 1, 2, 3];
+    if sorted {
+        // Nearest first, ties in lane order (insertion over four lanes).
+        for i in 1..WIDTH {
+            let lane = order[i];
+            let mut j = i;
+            while j > 0 && nearest[order[j - 1]] > nearest[lane] {
+                order[j] = order[j - 1];
+                j -= 1;
+            }
+            order[j] = lane;
+        }
+    }
+    // Farthest pushed first, so the nearest pops first.
+    for &lane in order.iter().rev() {
+        if count[lane] > 0 {
+            batch.stack.push(Pending {
+                child: node.child[lane],
+                count: node.count[lane],
+                start: (top + lane * len) as u32,
+                len: count[lane] as u32,
+                group_end: group_end as u32,
+            });
+        }
+    }
+    group_end
+}
