@@ -18,7 +18,7 @@ use glam::Vec3;
 use wide::f32x4;
 
 use super::triangle::{RayShear, WatertightRay};
-use super::wide::{RayLanes, WIDTH, WideNode, enter4};
+use super::wide::{RayLanes, WIDTH, WideNode, box_distance_squared4, enter4};
 use super::wide_traverse::{Pending as WalkPending, SMALL_STACK};
 use super::{Bvh, GAMMA3, Hit, PreparedRay};
 
@@ -26,9 +26,9 @@ use super::{Bvh, GAMMA3, Hit, PreparedRay};
 /// in lists: near the leaves a list holds one or two rays, and its bookkeeping (a stack entry,
 /// a filter pass, four list slots) then costs more than the mispredicted branches it saves.
 /// The tracker's 32×32 fast path on the bench's trachea poses, one thread, ms a call
-/// (`fast_path_32`, the same binary with the threshold read from a variable): always in lists
-/// 0.346, 0.347; 1 ray 0.331; 2 rays 0.328, 0.327; 3 rays 0.317; 4 rays 0.317, 0.319, 0.330;
-/// 6 rays 0.329; 8 rays 0.322. The single-ray walk from the cut measured 0.377–0.381.
+/// (`fast_path_32`, one binary with the threshold read from a variable, session 22): always in
+/// lists 0.322; 1 ray 0.293; 2 rays 0.287, 0.287; **3 rays 0.283, 0.283**; 4 rays 0.290, 0.285;
+/// 6 rays 0.287; 8 rays 0.287. Single rays from the eye's cut measured 0.377–0.383.
 const ALONE_MAX: usize = 3;
 
 /// No triangle: the best-hit slot of a ray that has not hit yet.
@@ -292,9 +292,8 @@ impl Bvh {
 }
 
 /// Tests the rays `arena[start .. start + len]` against the four children of `node`, writes each
-/// entered child's list above `top` and pushes the children: with `sorted`, nearest (by its
-/// nearest ray's entry) on top; otherwise lane 0 on top (the cut's own order). Returns the
-/// arena's new top.
+/// entered child's list above `top` and pushes the children: with `sorted`, the box nearest the
+/// eye on top; otherwise lane 0 on top (the cut's own order). Returns the arena's new top.
 fn expand(
     batch: &mut RayBatch,
     node: &WideNode,
@@ -309,7 +308,6 @@ fn expand(
         batch.arena.resize(group_end, Entry::ZERO);
     }
     let mut count = [0usize; WIDTH];
-    let mut nearest4 = f32x4::splat(f32::INFINITY);
     for k in start..start + len {
         let r = batch.arena[k].ray;
         let state = &batch.rays[r as usize];
@@ -324,16 +322,10 @@ fn expand(
             };
             count[lane] += ((mask >> lane) & 1) as usize;
         }
-        let missed = f32x4::from_array(std::array::from_fn(|lane| {
-            if mask & (1 << lane) != 0 {
-                0.0
-            } else {
-                f32::INFINITY
-            }
-        }));
-        nearest4 = nearest4.min(near4 + missed);
     }
-    let nearest = nearest4.to_array();
+    // One order for every ray: the eye's distance to each box. Ordering by each list's nearest
+    // entry took a per-ray min and measured 9 % slower (0.310 against 0.282 ms a 32×32 call).
+    let nearest = box_distance_squared4(node, origin);
     let mut order = [0usize, 1, 2, 3];
     if sorted {
         // Nearest first, ties in lane order (insertion over four lanes).
