@@ -27,8 +27,8 @@ use super::{Bvh, GAMMA3, Hit, PreparedRay};
 /// a filter pass, four list slots) then costs more than the mispredicted branches it saves.
 /// The tracker's 32×32 fast path on the bench's trachea poses, one thread, ms a call
 /// (`fast_path_32`, one binary with the threshold read from a variable, session 22): always in
-/// lists 0.322; 1 ray 0.293; 2 rays 0.287, 0.287; **3 rays 0.283, 0.283**; 4 rays 0.290, 0.285;
-/// 6 rays 0.287; 8 rays 0.287. Single rays from the eye's cut measured 0.377–0.383.
+/// lists 0.290; 1 ray 0.263; 2 rays 0.253, 0.255; **3 rays 0.251, 0.255**; 4 rays 0.254, 0.257;
+/// 6 rays 0.254. Single rays from the eye's cut measured 0.377–0.383 before this walk.
 const ALONE_MAX: usize = 3;
 
 /// No triangle: the best-hit slot of a ray that has not hit yet.
@@ -81,6 +81,15 @@ impl RayState {
             self.best_triangle = triangle;
             self.best_uv = [u, v];
         }
+    }
+
+    /// [`Self::offer`] when `hit`, by selects rather than a branch on the hit.
+    #[inline(always)]
+    fn offer_if(&mut self, hit: bool, triangle: u32, t: f32, u: f32, v: f32) {
+        let take = hit & ((t < self.best_t) | (triangle < self.best_triangle));
+        self.best_t = if take { t } else { self.best_t };
+        self.best_triangle = if take { triangle } else { self.best_triangle };
+        self.best_uv = if take { [u, v] } else { self.best_uv };
     }
 
     /// The best hit so far in the single-ray walk's form.
@@ -253,9 +262,8 @@ impl Bvh {
                         let (Some(shear), state) = (&batch.shear[r], &mut batch.rays[r]) else {
                             continue;
                         };
-                        if let Some(h) = shear.intersect(a, b, c, state.t_min, state.best_t) {
-                            state.offer(tri.triangle, h.t, h.u, h.v);
-                        }
+                        let (hit, h) = shear.intersect_select(a, b, c, state.t_min, state.best_t);
+                        state.offer_if(hit, tri.triangle, h.t, h.u, h.v);
                     }
                 }
             } else if len <= ALONE_MAX {

@@ -155,7 +155,7 @@ impl Bvh {
         lanes: &RayLanes,
         t_min: f32,
         mut best_t: f32,
-        mut best: Option<(u32, f32, f32)>,
+        best: Option<(u32, f32, f32)>,
         stack: &mut [Pending],
         mut sp: usize,
         mut child: u32,
@@ -163,17 +163,20 @@ impl Bvh {
     ) -> (f32, Option<(u32, f32, f32)>) {
         let nodes = &self.wide.nodes;
         let t_min4 = f32x4::splat(t_min);
+        // The best hit as plain values (no triangle: `u32::MAX`), so that a leaf's tests update
+        // it by selects: whether a triangle is hit alternates unpredictably.
+        let (mut best_triangle, mut best_u, mut best_v) = best.unwrap_or((u32::MAX, 0.0, 0.0));
         loop {
             if count > 0 {
                 let first = child as usize;
                 for tri in &self.triangles[first..first + count as usize] {
                     let (a, b, c) = corners(tri);
-                    if let Some(h) = ray.tri.intersect(a, b, c, t_min, best_t)
-                        && (h.t < best_t || best.is_none_or(|(i, _, _)| tri.triangle < i))
-                    {
-                        best_t = h.t;
-                        best = Some((tri.triangle, h.u, h.v));
-                    }
+                    let (hit, h) = ray.tri.intersect_select(a, b, c, t_min, best_t);
+                    let take = hit & ((h.t < best_t) | (tri.triangle < best_triangle));
+                    best_t = if take { h.t } else { best_t };
+                    best_triangle = if take { tri.triangle } else { best_triangle };
+                    best_u = if take { h.u } else { best_u };
+                    best_v = if take { h.v } else { best_v };
                 }
             } else {
                 let node: &WideNode = &nodes[child as usize];
@@ -212,6 +215,8 @@ impl Bvh {
             // Pop the next child the ray may still reach before the best hit.
             loop {
                 if sp == 0 {
+                    let best =
+                        (best_triangle != u32::MAX).then_some((best_triangle, best_u, best_v));
                     return (best_t, best);
                 }
                 sp -= 1;
