@@ -84,8 +84,13 @@ const MEDIAN_DEPTH: u32 = 60;
 const BINS: usize = 16;
 /// Leaves never hold more triangles than this (the SAH decides below it).
 const MAX_LEAF: u32 = 8;
-/// SAH cost of one node traversal relative to one triangle test.
-const TRAVERSAL_COST: f32 = 1.0;
+/// SAH cost of one node traversal relative to one triangle test. 2 since session 22: with
+/// the select-form triangle test a triangle costs less against a node's mispredicted branches,
+/// and the bigger leaves (252,593 nodes for the adult airway's 378,380 triangles, against
+/// 398,663 at 1) made the 256×256 depth frame 9 % faster (3.27 → 2.98 ms) and the BVH build 11 %
+/// faster, with the fast path unchanged (0.254 ms; 0.262 at 3, 0.273 at 4). Hits do not depend
+/// on the tree.
+const TRAVERSAL_COST: f32 = 2.0;
 
 #[derive(Clone, Copy)]
 struct Aabb {

@@ -828,11 +828,11 @@ fn batched_rays_equal_single_rays_on_analytic_meshes() {
 
 #[test]
 fn a_batch_whose_eye_the_cut_cannot_serve_casts_from_the_root() {
-    // Hundreds of large triangles around the origin: every leaf box holds the eye, so the cut
-    // overflows and the batch falls back to single rays from the root.
+    // Thousands of large triangles around the origin: more leaf boxes hold the eye than a cut
+    // can keep, so the batch falls back to single rays from the root.
     let mut rng = seed::stream(1, "test.raycast.batch.overflow", 0);
     let mut positions_mm = Vec::new();
-    for _ in 0..600 {
+    for _ in 0..3000 {
         let centre = random_unit(&mut rng) * rng.random_range(5.0..10.0);
         for _ in 0..3 {
             positions_mm.push(centre + random_unit(&mut rng) * 12.0);
