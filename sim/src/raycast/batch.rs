@@ -5,8 +5,8 @@
 //! sessions 17–19). A frame's rays share their origin, so [`Bvh::intersect_batch`] walks the tree
 //! once, carrying the list of rays that enter each box. A node's test then runs over its list in
 //! a loop whose branches do not depend on the rays: every ray's four entry parameters are written
-//! to the four children's lists and the list lengths advance by the entered bits. The box corners
-//! relative to the eye are computed once a node, a triangle's corners once a leaf.
+//! to the four children's lists and the list lengths advance by the entered bits. A leaf's
+//! corners are made relative to the eye once for its whole list.
 //!
 //! The answers are [`Bvh::intersect_range`]'s bit for bit. Each ray sees the same slab and
 //! triangle arithmetic; a box is skipped only when the ray misses it or enters it beyond its best
@@ -30,6 +30,11 @@ use super::{Bvh, GAMMA3, Hit, PreparedRay};
 /// lists 0.290; 1 ray 0.263; 2 rays 0.253, 0.255; **3 rays 0.251, 0.255**; 4 rays 0.254, 0.257;
 /// 6 rays 0.254. Single rays from the eye's cut measured 0.377–0.383 before this walk.
 const ALONE_MAX: usize = 3;
+
+/// Most rays one walk takes: list positions are `u32`, and a walk's lists hold at most four
+/// entries a ray for each box on its path (at most 32 cut nodes and 21 wide levels). Larger
+/// batches go one ray at a time.
+const MAX_BATCH: usize = 1 << 24;
 
 /// No triangle: the best-hit slot of a ray that has not hit yet.
 const NONE: u32 = u32::MAX;
@@ -201,8 +206,8 @@ impl Bvh {
     /// [`Bvh::intersect_range`] bit for bit, in one walk of the tree from the eye's cut.
     pub fn intersect_batch(&self, batch: &mut RayBatch) {
         let cut = self.eye_cut(batch.origin);
-        let Some(cut_nodes) = cut.packed() else {
-            // An eye the cut cannot serve: one ray at a time from the root.
+        let Some(cut_nodes) = cut.packed().filter(|_| batch.len() <= MAX_BATCH) else {
+            // An eye the cut cannot serve (or too many rays): one ray at a time from the root.
             for r in 0..batch.len() {
                 let Some(ray) = batch.prepared(r) else {
                     continue;
