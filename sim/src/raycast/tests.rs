@@ -625,6 +625,22 @@ fn primary_hits_of_degenerate_input_are_the_single_rays() {
     }
 }
 
+/// A test ray's clip range, ray `k` of a set: every third starts beyond the origin, every
+/// fourth ends short of the far walls.
+fn clip_range(k: usize, rng: &mut impl Rng) -> (f32, f32) {
+    let t_min = if k.is_multiple_of(3) {
+        rng.random_range(0.0..5.0)
+    } else {
+        0.0
+    };
+    let t_max = if k.is_multiple_of(4) {
+        rng.random_range(1.0..30.0)
+    } else {
+        1e4
+    };
+    (t_min, t_max)
+}
+
 #[test]
 fn rays_from_an_eye_cut_equal_rays_from_the_root() {
     // Many eyes (near the wall inside the lumens, anywhere in the box, outside it), each with
@@ -647,16 +663,7 @@ fn rays_from_an_eye_cut_equal_rays_from_the_root() {
         opened += usize::from(cut.children() > 4);
         for k in 0..30 {
             let dir = random_unit(&mut rng) * rng.random_range(0.5..2.0);
-            let t_min = if k % 3 == 0 {
-                rng.random_range(0.0..5.0)
-            } else {
-                0.0
-            };
-            let t_max = if k % 4 == 0 {
-                rng.random_range(1.0..30.0)
-            } else {
-                1e4
-            };
+            let (t_min, t_max) = clip_range(k, &mut rng);
             let binary = bvh.intersect_range_binary(eye, dir, t_min, t_max);
             let from_cut = bvh.intersect_from_eye(&mut cut, dir, t_min, t_max);
             assert_eq!(from_cut, binary, "eye {i} ray {k}");
@@ -755,16 +762,7 @@ fn fill_batch(
                 20 => [Vec3::X, -Vec3::Y, Vec3::Z][k % 3],
                 _ => random_unit(rng) * rng.random_range(0.5..2.0),
             };
-            let t_min = if k % 3 == 0 {
-                rng.random_range(0.0..5.0)
-            } else {
-                0.0
-            };
-            let t_max = if k % 4 == 0 {
-                rng.random_range(1.0..30.0)
-            } else {
-                1e4
-            };
+            let (t_min, t_max) = clip_range(k, rng);
             assert_eq!(batch.push(dir, t_min, t_max), k);
             Some((dir, t_min, t_max))
         })

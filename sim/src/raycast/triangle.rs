@@ -52,6 +52,11 @@ impl WatertightRay {
         }
     }
 
+    /// The shear of the ray's direction (for tests on corners already relative to the origin).
+    pub fn shear(&self) -> &RayShear {
+        &self.shear
+    }
+
     /// The ray from `origin` whose direction `shear` was prepared from.
     pub fn with_shear(origin: Vec3, shear: RayShear) -> Self {
         Self { origin, shear }
@@ -72,23 +77,6 @@ impl WatertightRay {
     ) -> Option<TriangleHit> {
         let o = self.origin;
         self.shear.intersect(a - o, b - o, c - o, t_min, t_max)
-    }
-}
-
-impl WatertightRay {
-    /// [`Self::intersect`] without its early exits (see [`RayShear::intersect_select`]).
-    #[inline(always)]
-    pub fn intersect_select(
-        &self,
-        a: Vec3,
-        b: Vec3,
-        c: Vec3,
-        t_min: f32,
-        t_max: f32,
-    ) -> (bool, TriangleHit) {
-        let o = self.origin;
-        self.shear
-            .intersect_select(a - o, b - o, c - o, t_min, t_max)
     }
 }
 
@@ -135,6 +123,40 @@ impl RayShear {
         }
     }
 
+    /// The three edge functions of the triangle `(a, b, c)` (corners relative to the origin) in
+    /// the ray's sheared frame, redone in f64 when one of them is exactly zero in f32.
+    #[inline(always)]
+    fn edge_functions(&self, a: Vec3, b: Vec3, c: Vec3) -> (f32, f32, f32) {
+        let ax = self.row_x.dot(a);
+        let ay = self.row_y.dot(a);
+        let bx = self.row_x.dot(b);
+        let by = self.row_y.dot(b);
+        let cx = self.row_x.dot(c);
+        let cy = self.row_y.dot(c);
+        let e_u = cx * by - cy * bx;
+        let e_v = ax * cy - ay * cx;
+        let e_w = bx * ay - by * ax;
+        // On an edge in f32: redo the edge functions in f64 so the decision is exact enough.
+        // Rare, so the branch predicts well even where hits do not.
+        if e_u == 0.0 || e_v == 0.0 || e_w == 0.0 {
+            return (
+                (f64::from(cx) * f64::from(by) - f64::from(cy) * f64::from(bx)) as f32,
+                (f64::from(ax) * f64::from(cy) - f64::from(ay) * f64::from(cx)) as f32,
+                (f64::from(bx) * f64::from(ay) - f64::from(by) * f64::from(ax)) as f32,
+            );
+        }
+        (e_u, e_v, e_w)
+    }
+
+    /// `t·det` of the hit with edge functions `e` (the determinant is their sum).
+    #[inline(always)]
+    fn scaled_t(&self, a: Vec3, b: Vec3, c: Vec3, (e_u, e_v, e_w): (f32, f32, f32)) -> f32 {
+        let az = self.row_z.dot(a);
+        let bz = self.row_z.dot(b);
+        let cz = self.row_z.dot(c);
+        e_u * az + e_v * bz + e_w * cz
+    }
+
     /// [`WatertightRay::intersect`] with the corners already relative to the ray's origin
     /// (`corner − origin`, rounded as that method rounds it), so that the rays of one eye can
     /// share them.
@@ -147,21 +169,7 @@ impl RayShear {
         t_min: f32,
         t_max: f32,
     ) -> Option<TriangleHit> {
-        let ax = self.row_x.dot(a);
-        let ay = self.row_y.dot(a);
-        let bx = self.row_x.dot(b);
-        let by = self.row_y.dot(b);
-        let cx = self.row_x.dot(c);
-        let cy = self.row_y.dot(c);
-        let mut e_u = cx * by - cy * bx;
-        let mut e_v = ax * cy - ay * cx;
-        let mut e_w = bx * ay - by * ax;
-        // On an edge in f32: redo the edge functions in f64 so the decision is exact enough.
-        if e_u == 0.0 || e_v == 0.0 || e_w == 0.0 {
-            e_u = (f64::from(cx) * f64::from(by) - f64::from(cy) * f64::from(bx)) as f32;
-            e_v = (f64::from(ax) * f64::from(cy) - f64::from(ay) * f64::from(cx)) as f32;
-            e_w = (f64::from(bx) * f64::from(ay) - f64::from(by) * f64::from(ax)) as f32;
-        }
+        let (e_u, e_v, e_w) = self.edge_functions(a, b, c);
         if (e_u < 0.0 || e_v < 0.0 || e_w < 0.0) && (e_u > 0.0 || e_v > 0.0 || e_w > 0.0) {
             return None;
         }
@@ -169,10 +177,7 @@ impl RayShear {
         if det == 0.0 {
             return None;
         }
-        let az = self.row_z.dot(a);
-        let bz = self.row_z.dot(b);
-        let cz = self.row_z.dot(c);
-        let t_scaled = e_u * az + e_v * bz + e_w * cz;
+        let t_scaled = self.scaled_t(a, b, c, (e_u, e_v, e_w));
         // Compare t·det against the range without dividing (sign-aware).
         if det > 0.0 {
             if t_scaled <= t_min * det || t_scaled > t_max * det {
@@ -204,28 +209,11 @@ impl RayShear {
         t_min: f32,
         t_max: f32,
     ) -> (bool, TriangleHit) {
-        let ax = self.row_x.dot(a);
-        let ay = self.row_y.dot(a);
-        let bx = self.row_x.dot(b);
-        let by = self.row_y.dot(b);
-        let cx = self.row_x.dot(c);
-        let cy = self.row_y.dot(c);
-        let mut e_u = cx * by - cy * bx;
-        let mut e_v = ax * cy - ay * cx;
-        let mut e_w = bx * ay - by * ax;
-        // Rare (a ray exactly on an edge in f32), so this branch predicts well.
-        if e_u == 0.0 || e_v == 0.0 || e_w == 0.0 {
-            e_u = (f64::from(cx) * f64::from(by) - f64::from(cy) * f64::from(bx)) as f32;
-            e_v = (f64::from(ax) * f64::from(cy) - f64::from(ay) * f64::from(cx)) as f32;
-            e_w = (f64::from(bx) * f64::from(ay) - f64::from(by) * f64::from(ax)) as f32;
-        }
+        let (e_u, e_v, e_w) = self.edge_functions(a, b, c);
         let outside =
             ((e_u < 0.0) | (e_v < 0.0) | (e_w < 0.0)) & ((e_u > 0.0) | (e_v > 0.0) | (e_w > 0.0));
         let det = e_u + e_v + e_w;
-        let az = self.row_z.dot(a);
-        let bz = self.row_z.dot(b);
-        let cz = self.row_z.dot(c);
-        let t_scaled = e_u * az + e_v * bz + e_w * cz;
+        let t_scaled = self.scaled_t(a, b, c, (e_u, e_v, e_w));
         let (lo, hi) = (t_min * det, t_max * det);
         let out_of_range = if det > 0.0 {
             (t_scaled <= lo) | (t_scaled > hi)
@@ -432,7 +420,10 @@ mod tests {
         let check = |ray: &WatertightRay, tri: [Vec3; 3], t_min: f32, t_max: f32| {
             let [a, b, c] = tri;
             let want = ray.intersect(a, b, c, t_min, t_max);
-            let (hit, h) = ray.intersect_select(a, b, c, t_min, t_max);
+            let o = ray.origin;
+            let (hit, h) = ray
+                .shear()
+                .intersect_select(a - o, b - o, c - o, t_min, t_max);
             assert_eq!(hit, want.is_some(), "{tri:?} {t_min} {t_max}");
             if let Some(w) = want {
                 assert_eq!(bits(h), bits(w), "{tri:?}");

@@ -171,7 +171,11 @@ impl Bvh {
                 let first = child as usize;
                 for tri in &self.triangles[first..first + count as usize] {
                     let (a, b, c) = corners(tri);
-                    let (hit, h) = ray.tri.intersect_select(a, b, c, t_min, best_t);
+                    let o = ray.origin;
+                    let (hit, h) =
+                        ray.tri
+                            .shear()
+                            .intersect_select(a - o, b - o, c - o, t_min, best_t);
                     let take = hit & ((h.t < best_t) | (tri.triangle < best_triangle));
                     best_t = if take { h.t } else { best_t };
                     best_triangle = if take { tri.triangle } else { best_triangle };
