@@ -319,7 +319,7 @@ thread_local! {
 
 /// The tracker's fast path: depth (and optionally branch ids) for one pose into caller-owned
 /// buffers, single-threaded and allocation-free (the tracker parallelises over candidate poses
-/// itself). Same rays, clipping and conventions as [`CpuRenderer`], so its depth equals the CPU
+/// itself; each thread's ray batch grows once, on its first call). Same rays, clipping and conventions as [`CpuRenderer`], so its depth equals the CPU
 /// renderer's bit for bit at the same camera.
 #[derive(Clone, Debug)]
 pub struct DepthRenderer {
