@@ -40,7 +40,7 @@ fn the_fast_path_allocates_nothing_per_call() {
         .collect();
     let mut depth = vec![0.0f32; fast.pixel_count()];
     let mut ids = vec![0u16; fast.pixel_count()];
-    let mut render_all = |depth: &mut [f32], ids: &mut [u16]| {
+    let render_all = |depth: &mut [f32], ids: &mut [u16]| {
         for pose in &poses {
             fast.render(&scene, pose, depth, Some(&mut *ids))
                 .expect("sizes match");
