@@ -19,7 +19,7 @@ use wide::f32x4;
 
 use super::triangle::{RayShear, WatertightRay};
 use super::wide::{RayLanes, WIDTH, WideNode, box_distance_squared4, enter4};
-use super::wide_traverse::{Pending as WalkPending, SMALL_STACK};
+use super::wide_traverse::{BestHit, Pending as WalkPending, SMALL_STACK};
 use super::{Bvh, GAMMA3, Hit, PreparedRay};
 
 /// Rays in a box's list at or below which each goes on alone (the single-ray walk) rather than
@@ -35,9 +35,6 @@ const ALONE_MAX: usize = 3;
 /// entries a ray for each box on its path (at most 32 cut nodes and 21 wide levels). Larger
 /// batches go one ray at a time.
 const MAX_BATCH: usize = 1 << 24;
-
-/// No triangle: the best-hit slot of a ray that has not hit yet.
-const NONE: u32 = u32::MAX;
 
 /// A ray waiting in a box's list: its index in the batch and its entry parameter into the box.
 #[derive(Clone, Copy, Debug)]
@@ -71,40 +68,7 @@ struct Pending {
 struct RayState {
     inv_dir: [f32; 3],
     t_min: f32,
-    best_t: f32,
-    best_triangle: u32,
-    best_uv: [f32; 2],
-}
-
-impl RayState {
-    /// Records a hit of `triangle` at `t ≤ best_t` if it is the closest so far (ties: the lower
-    /// source index, as in the single-ray traversals).
-    #[inline(always)]
-    fn offer(&mut self, triangle: u32, t: f32, u: f32, v: f32) {
-        if t < self.best_t || triangle < self.best_triangle {
-            self.best_t = t;
-            self.best_triangle = triangle;
-            self.best_uv = [u, v];
-        }
-    }
-
-    /// [`Self::offer`] when `hit`, by selects rather than a branch on the hit.
-    #[inline(always)]
-    fn offer_if(&mut self, hit: bool, triangle: u32, t: f32, u: f32, v: f32) {
-        let take = hit & ((t < self.best_t) | (triangle < self.best_triangle));
-        self.best_t = if take { t } else { self.best_t };
-        self.best_triangle = if take { triangle } else { self.best_triangle };
-        self.best_uv = if take { [u, v] } else { self.best_uv };
-    }
-
-    /// The best hit so far in the single-ray walk's form.
-    fn best(&self) -> Option<(u32, f32, f32)> {
-        (self.best_triangle != NONE).then_some((
-            self.best_triangle,
-            self.best_uv[0],
-            self.best_uv[1],
-        ))
-    }
+    best: BestHit,
 }
 
 /// Rays from one eye and the buffers [`Bvh::intersect_batch`] walks them with. Reused from frame
@@ -160,9 +124,7 @@ impl RayBatch {
         self.rays.push(RayState {
             inv_dir,
             t_min,
-            best_t: t_max,
-            best_triangle: NONE,
-            best_uv: [0.0; 2],
+            best: BestHit::none(t_max),
         });
         self.shear.push(shear);
         self.shear.len() - 1
@@ -181,13 +143,7 @@ impl RayBatch {
     /// Ray `i`'s closest hit after [`Bvh::intersect_batch`] (`None` before it, for no hit, or for
     /// an index out of range).
     pub fn hit(&self, i: usize) -> Option<Hit> {
-        let ray = self.rays.get(i)?;
-        ray.best().map(|(triangle, u, v)| Hit {
-            t_mm: ray.best_t,
-            triangle,
-            u,
-            v,
-        })
+        self.rays.get(i)?.best.hit()
     }
 
     /// Ray `r` as the single-ray traversals take it (`None` for a ray that never hits).
@@ -213,8 +169,8 @@ impl Bvh {
                     continue;
                 };
                 let state = &mut batch.rays[r];
-                if let Some(h) = self.intersect_wide(&ray, state.t_min, state.best_t) {
-                    state.offer(h.triangle, h.t_mm, h.u, h.v);
+                if let Some(h) = self.intersect_wide(&ray, state.t_min, state.best.t) {
+                    state.best.offer_if(true, h.triangle, h.t_mm, h.u, h.v);
                 }
             }
             return;
@@ -248,7 +204,7 @@ impl Bvh {
             let (start, mut len) = (item.start as usize, 0usize);
             for k in start..start + item.len as usize {
                 let e = batch.arena[k];
-                let best = batch.rays[e.ray as usize].best_t;
+                let best = batch.rays[e.ray as usize].best.t;
                 batch.arena[start + len] = e;
                 len += usize::from(e.t_enter <= best.max(best * widen));
             }
@@ -267,8 +223,8 @@ impl Bvh {
                         let (Some(shear), state) = (&batch.shear[r], &mut batch.rays[r]) else {
                             continue;
                         };
-                        let (hit, h) = shear.intersect_select(a, b, c, state.t_min, state.best_t);
-                        state.offer_if(hit, tri.triangle, h.t, h.u, h.v);
+                        let (hit, h) = shear.intersect_select(a, b, c, state.t_min, state.best.t);
+                        state.best.offer_if(hit, tri.triangle, h.t, h.u, h.v);
                     }
                 }
             } else if len <= ALONE_MAX {
@@ -278,23 +234,15 @@ impl Bvh {
                         continue;
                     };
                     let state = &mut batch.rays[r];
-                    let lanes = RayLanes::new(o, state.inv_dir);
-                    let (t, best) = self.walk_wide(
+                    self.walk_wide(
                         &ray,
-                        &lanes,
                         state.t_min,
-                        state.best_t,
-                        state.best(),
+                        &mut state.best,
                         &mut walk_stack,
                         0,
                         item.child,
                         0,
                     );
-                    if let Some((triangle, u, v)) = best {
-                        state.best_t = t;
-                        state.best_triangle = triangle;
-                        state.best_uv = [u, v];
-                    }
                 }
             } else {
                 let node = &self.wide.nodes[item.child as usize];
@@ -325,7 +273,7 @@ fn expand(
         let r = batch.arena[k].ray;
         let state = &batch.rays[r as usize];
         let lanes = RayLanes::new(origin, state.inv_dir);
-        let (near4, mask) = enter4(node, &lanes, f32x4::splat(state.t_min), state.best_t);
+        let (near4, mask) = enter4(node, &lanes, f32x4::splat(state.t_min), state.best.t);
         let near = near4.to_array();
         // Every lane is written; only an entered one advances its list.
         for lane in 0..WIDTH {

@@ -70,21 +70,28 @@ pub struct PrimaryView {
 }
 
 impl PrimaryView {
-    /// The closest hit of one pixel's unit camera ray `d` between the clip planes, by a single
-    /// ray: what [`Bvh::primary_hits`] must equal. `None` where the pixel sees nothing (a NaN or
+    /// One pixel's unit camera ray `d` as the single-ray queries take it: the world direction
+    /// and the clip range in ray parameter. `None` where the pixel sees nothing (a NaN or
     /// non-positive z).
     #[inline]
-    pub fn cast(&self, bvh: &Bvh, d: Vec3) -> Option<Hit> {
+    fn ray(&self, d: Vec3) -> Option<(Vec3, f32, f32)> {
         if !usable(d) {
             return None;
         }
         let inv_z = 1.0 / d.z;
-        bvh.intersect_range(
-            self.origin_mm,
+        Some((
             self.world_from_camera * d,
             self.near_mm * inv_z,
             self.far_mm * inv_z,
-        )
+        ))
+    }
+
+    /// The closest hit of one pixel's unit camera ray `d` between the clip planes, by a single
+    /// ray: what [`Bvh::primary_hits`] must equal. `None` where the pixel sees nothing.
+    #[inline]
+    pub fn cast(&self, bvh: &Bvh, d: Vec3) -> Option<Hit> {
+        let (dir, t_min, t_max) = self.ray(d)?;
+        bvh.intersect_range(self.origin_mm, dir, t_min, t_max)
     }
 
     /// Adds one pixel's unit camera ray `d` to `batch` (reset to this eye) with the clip range
@@ -92,15 +99,10 @@ impl PrimaryView {
     /// that sees nothing gets a ray that never hits. Returns the ray's index.
     #[inline]
     pub fn push_ray(&self, batch: &mut RayBatch, d: Vec3) -> usize {
-        if !usable(d) {
-            return batch.push_none();
+        match self.ray(d) {
+            Some((dir, t_min, t_max)) => batch.push(dir, t_min, t_max),
+            None => batch.push_none(),
         }
-        let inv_z = 1.0 / d.z;
-        batch.push(
-            self.world_from_camera * d,
-            self.near_mm * inv_z,
-            self.far_mm * inv_z,
-        )
     }
 
     /// [`Self::cast`] through `cut`, the tree's cut around this eye
@@ -109,16 +111,8 @@ impl PrimaryView {
     #[inline]
     pub fn cast_from(&self, bvh: &Bvh, cut: &mut EyeCut, d: Vec3) -> Option<Hit> {
         debug_assert_eq!(cut.origin(), self.origin_mm, "the cut is of another eye");
-        if !usable(d) {
-            return None;
-        }
-        let inv_z = 1.0 / d.z;
-        bvh.intersect_from_eye(
-            cut,
-            self.world_from_camera * d,
-            self.near_mm * inv_z,
-            self.far_mm * inv_z,
-        )
+        let (dir, t_min, t_max) = self.ray(d)?;
+        bvh.intersect_from_eye(cut, dir, t_min, t_max)
     }
 }
 

@@ -317,16 +317,7 @@ fn assert_wide_equals_binary(mesh: &TriMesh, bvh: &Bvh, label: &str, rays: usize
     for i in 0..rays {
         let origin = parity_origin(mesh, bvh, &mut rng, i);
         let dir = random_unit(&mut rng) * rng.random_range(0.5..2.0);
-        let t_min = if i.is_multiple_of(3) {
-            rng.random_range(0.0..5.0)
-        } else {
-            0.0
-        };
-        let t_max = if i.is_multiple_of(4) {
-            rng.random_range(1.0..30.0)
-        } else {
-            1e4
-        };
+        let (t_min, t_max) = clip_range(i, &mut rng);
         let wide = bvh.intersect_range(origin, dir, t_min, t_max);
         let binary = bvh.intersect_range_binary(origin, dir, t_min, t_max);
         assert_eq!(wide, binary, "{label} ray {i}");

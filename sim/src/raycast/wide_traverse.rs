@@ -72,6 +72,51 @@ impl Pending {
     }
 }
 
+/// A ray's closest hit so far as plain values (no triangle yet: `u32::MAX`), so that tests
+/// whose hits are unpredictable update it by selects rather than branches.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct BestHit {
+    /// Ray parameter of the hit (the clip range's far end before any hit).
+    pub t: f32,
+    /// Source triangle, `u32::MAX` for none.
+    pub triangle: u32,
+    pub u: f32,
+    pub v: f32,
+}
+
+impl BestHit {
+    /// No hit yet, within `t ≤ t_max`.
+    pub const fn none(t_max: f32) -> BestHit {
+        BestHit {
+            t: t_max,
+            triangle: u32::MAX,
+            u: 0.0,
+            v: 0.0,
+        }
+    }
+
+    /// Takes the hit of `triangle` at `t` when `hit` and it is the closest so far: nearer, or
+    /// as near and of a lower source index (the tie rule of every closest-hit query).
+    #[inline(always)]
+    pub fn offer_if(&mut self, hit: bool, triangle: u32, t: f32, u: f32, v: f32) {
+        let take = hit & ((t < self.t) | ((t == self.t) & (triangle < self.triangle)));
+        self.t = if take { t } else { self.t };
+        self.triangle = if take { triangle } else { self.triangle };
+        self.u = if take { u } else { self.u };
+        self.v = if take { v } else { self.v };
+    }
+
+    /// The hit, if there is one.
+    pub fn hit(&self) -> Option<Hit> {
+        (self.triangle != u32::MAX).then_some(Hit {
+            t_mm: self.t,
+            triangle: self.triangle,
+            u: self.u,
+            v: self.v,
+        })
+    }
+}
+
 impl Bvh {
     /// Closest hit of a prepared ray with `t_min < t ≤ t_max` on the wide tree.
     pub(super) fn intersect_wide(&self, ray: &PreparedRay, t_min: f32, t_max: f32) -> Option<Hit> {
@@ -131,19 +176,14 @@ impl Bvh {
             child = stack[sp].child;
             count = stack[sp].count;
         }
-        let (best_t, best) =
-            self.walk_wide(ray, &lanes, t_min, t_max, None, stack, sp, child, count);
-        best.map(|(triangle, u, v)| Hit {
-            t_mm: best_t,
-            triangle,
-            u,
-            v,
-        })
+        let mut best = BestHit::none(t_max);
+        self.walk_wide(ray, t_min, &mut best, stack, sp, child, count);
+        best.hit()
     }
 
     /// The single-ray walk below one item of the wide tree (node `child` when `count == 0`, else
-    /// a leaf's triangles), then below the `sp` items already on `stack`: the best hit found
-    /// with `t_min < t ≤ best_t`, starting from `best` (the closest-hit tie rule as elsewhere).
+    /// a leaf's triangles), then below the `sp` items already on `stack`: improves `best` with
+    /// every hit with `t_min < t ≤ best.t` (the closest-hit tie rule as elsewhere).
     #[allow(
         clippy::too_many_arguments,
         reason = "the walk's whole state, passed in registers"
@@ -152,39 +192,32 @@ impl Bvh {
     pub(super) fn walk_wide(
         &self,
         ray: &PreparedRay,
-        lanes: &RayLanes,
         t_min: f32,
-        mut best_t: f32,
-        best: Option<(u32, f32, f32)>,
+        best: &mut BestHit,
         stack: &mut [Pending],
         mut sp: usize,
         mut child: u32,
         mut count: u32,
-    ) -> (f32, Option<(u32, f32, f32)>) {
+    ) {
         let nodes = &self.wide.nodes;
+        let lanes = RayLanes::new(ray.origin.to_array(), ray.inv_dir.to_array());
         let t_min4 = f32x4::splat(t_min);
-        // The best hit as plain values (no triangle: `u32::MAX`), so that a leaf's tests update
-        // it by selects: whether a triangle is hit alternates unpredictably.
-        let (mut best_triangle, mut best_u, mut best_v) = best.unwrap_or((u32::MAX, 0.0, 0.0));
         loop {
             if count > 0 {
                 let first = child as usize;
                 for tri in &self.triangles[first..first + count as usize] {
                     let (a, b, c) = corners(tri);
                     let o = ray.origin;
+                    // Select form: whether a triangle is hit alternates unpredictably.
                     let (hit, h) =
                         ray.tri
                             .shear()
-                            .intersect_select(a - o, b - o, c - o, t_min, best_t);
-                    let take = hit & ((h.t < best_t) | (tri.triangle < best_triangle));
-                    best_t = if take { h.t } else { best_t };
-                    best_triangle = if take { tri.triangle } else { best_triangle };
-                    best_u = if take { h.u } else { best_u };
-                    best_v = if take { h.v } else { best_v };
+                            .intersect_select(a - o, b - o, c - o, t_min, best.t);
+                    best.offer_if(hit, tri.triangle, h.t, h.u, h.v);
                 }
             } else {
                 let node: &WideNode = &nodes[child as usize];
-                let (near4, mask) = enter4(node, lanes, t_min4, best_t);
+                let (near4, mask) = enter4(node, &lanes, t_min4, best.t);
                 if mask != 0 {
                     let near = near4.to_array();
                     let i = mask.trailing_zeros() as usize;
@@ -219,13 +252,11 @@ impl Bvh {
             // Pop the next child the ray may still reach before the best hit.
             loop {
                 if sp == 0 {
-                    let best =
-                        (best_triangle != u32::MAX).then_some((best_triangle, best_u, best_v));
-                    return (best_t, best);
+                    return;
                 }
                 sp -= 1;
                 let next = stack[sp];
-                if next.t_enter <= best_t {
+                if next.t_enter <= best.t {
                     child = next.child;
                     count = next.count;
                     break;
