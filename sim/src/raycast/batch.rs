@@ -17,7 +17,7 @@
 use glam::Vec3;
 use wide::f32x4;
 
-use super::triangle::{RayShear, WatertightRay};
+use super::block::{LaneShear, blocks_of, lane_mask};
 use super::wide::{RayLanes, WIDTH, WideNode, box_distance_squared4, enter4};
 use super::wide_traverse::{BestHit, Pending as WalkPending, SMALL_STACK};
 use super::{Bvh, GAMMA3, Hit, PreparedRay};
@@ -78,7 +78,7 @@ pub struct RayBatch {
     origin: Vec3,
     rays: Vec<RayState>,
     /// Each ray's watertight shear; `None` for a ray that never hits.
-    shear: Vec<Option<RayShear>>,
+    shear: Vec<Option<LaneShear>>,
     /// The boxes' ray lists, stacked as the walk goes down.
     arena: Vec<Entry>,
     stack: Vec<Pending>,
@@ -100,12 +100,15 @@ impl RayBatch {
     /// Adds the ray `origin + t·dir` with `t_min < t ≤ t_max`, as [`Bvh::intersect_range`] takes
     /// it; a zero or non-finite direction (or origin) never hits. Returns the ray's index.
     pub fn push(&mut self, dir: Vec3, t_min: f32, t_max: f32) -> usize {
-        let ray = PreparedRay::new(self.origin, dir);
+        // Only the parts of a `PreparedRay` that the walks use.
+        if !PreparedRay::accepts(self.origin, dir) {
+            return self.push_state([0.0; 3], t_min, t_max, None);
+        }
         self.push_state(
-            ray.map_or([0.0; 3], |r| r.inv_dir.to_array()),
+            dir.recip().to_array(),
             t_min,
             t_max,
-            ray.map(|_| RayShear::new(dir)),
+            Some(LaneShear::new(dir)),
         )
     }
 
@@ -119,7 +122,7 @@ impl RayBatch {
         inv_dir: [f32; 3],
         t_min: f32,
         t_max: f32,
-        shear: Option<RayShear>,
+        shear: Option<LaneShear>,
     ) -> usize {
         self.rays.push(RayState {
             inv_dir,
@@ -145,16 +148,6 @@ impl RayBatch {
     pub fn hit(&self, i: usize) -> Option<Hit> {
         self.rays.get(i)?.best.hit()
     }
-
-    /// Ray `r` as the single-ray traversals take it (`None` for a ray that never hits).
-    fn prepared(&self, r: usize) -> Option<PreparedRay> {
-        let shear = self.shear[r]?;
-        Some(PreparedRay {
-            origin: self.origin,
-            inv_dir: Vec3::from_array(self.rays[r].inv_dir),
-            tri: WatertightRay::with_shear(self.origin, shear),
-        })
-    }
 }
 
 impl Bvh {
@@ -164,13 +157,10 @@ impl Bvh {
         let cut = self.eye_cut(batch.origin);
         let Some(cut_nodes) = cut.packed().filter(|_| batch.len() <= MAX_BATCH) else {
             // An eye the cut cannot serve (or too many rays): one ray at a time from the root.
-            for r in 0..batch.len() {
-                let Some(ray) = batch.prepared(r) else {
-                    continue;
-                };
-                let state = &mut batch.rays[r];
-                if let Some(h) = self.intersect_wide(&ray, state.t_min, state.best.t) {
-                    state.best.offer_if(true, h.triangle, h.t_mm, h.u, h.v);
+            let o = batch.origin.to_array();
+            for (state, shear) in batch.rays.iter_mut().zip(&batch.shear) {
+                if let Some(shear) = shear {
+                    self.walk_from_root(o, state.inv_dir, shear, state.t_min, &mut state.best);
                 }
             }
             return;
@@ -213,29 +203,35 @@ impl Bvh {
             }
             if item.count > 0 {
                 let first = item.child as usize;
-                for tri in &self.triangles[first..first + item.count as usize] {
+                let blocks = &self.wide.blocks[first..first + blocks_of(item.count)];
+                for (j, block) in blocks.iter().enumerate() {
                     // The corners relative to the eye, rounded as the single-ray test rounds them.
-                    let a = Vec3::from_array(tri.v0) - batch.origin;
-                    let b = Vec3::from_array(tri.v1) - batch.origin;
-                    let c = Vec3::from_array(tri.v2) - batch.origin;
+                    let corners = block.relative_to(o);
+                    let valid = lane_mask(item.count, j);
                     for e in &batch.arena[start..start + len] {
                         let r = e.ray as usize;
                         let (Some(shear), state) = (&batch.shear[r], &mut batch.rays[r]) else {
                             continue;
                         };
-                        let (hit, h) = shear.intersect_select(a, b, c, state.t_min, state.best.t);
-                        state.best.offer_if(hit, tri.triangle, h.t, h.u, h.v);
+                        shear.offer4(
+                            &corners,
+                            &block.triangle,
+                            valid,
+                            state.t_min,
+                            &mut state.best,
+                        );
                     }
                 }
             } else if len <= ALONE_MAX {
                 for k in start..start + len {
                     let r = batch.arena[k].ray as usize;
-                    let Some(ray) = batch.prepared(r) else {
+                    let (Some(shear), state) = (&batch.shear[r], &mut batch.rays[r]) else {
                         continue;
                     };
-                    let state = &mut batch.rays[r];
                     self.walk_wide(
-                        &ray,
+                        o,
+                        state.inv_dir,
+                        shear,
                         state.t_min,
                         &mut state.best,
                         &mut walk_stack,

@@ -84,13 +84,18 @@ const MEDIAN_DEPTH: u32 = 60;
 const BINS: usize = 16;
 /// Leaves never hold more triangles than this (the SAH decides below it).
 const MAX_LEAF: u32 = 8;
-/// SAH cost of one node traversal relative to one triangle test. 2 since session 22: with
-/// the select-form triangle test a triangle costs less against a node's mispredicted branches,
-/// and the bigger leaves (252,593 nodes for the adult airway's 378,380 triangles, against
-/// 398,663 at 1) made the 256×256 depth frame 9 % faster (3.27 → 2.98 ms) and the BVH build 11 %
-/// faster, with the fast path unchanged (0.254 ms; 0.262 at 3, 0.273 at 4). Hits do not depend
-/// on the tree.
-const TRAVERSAL_COST: f32 = 2.0;
+/// SAH cost of one node traversal relative to one test of a four-triangle block (the CPU
+/// traversals test a leaf's triangles four at a time, each leaf starting a block, so a leaf of
+/// `n` triangles costs [`leaf_tests`]`(n)`). Session 23, the tracker's 32×32 fast path, ms a call
+/// (`fast_path_32`, one thread; the knob read from a variable in a scratch build): 0.185 at 3,
+/// 0.186 at 1 and at 6; the session-22 model (cost 2 against single triangles) 0.199 with the
+/// blocks, 0.191 at 4. Hits do not depend on the tree.
+const TRAVERSAL_COST: f32 = 3.0;
+
+/// The SAH's cost of testing `count` triangles: the blocks they fill.
+fn leaf_tests(count: u32) -> f32 {
+    count.div_ceil(4) as f32
+}
 
 #[derive(Clone, Copy)]
 struct Aabb {
@@ -262,7 +267,7 @@ fn split(order: &mut [u32], items: &Items<'_>, task: &Task) -> Option<(usize, Op
             Some((count / 2, None))
         };
     };
-    let leaf_cost = count as f32 * task.bounds.half_area();
+    let leaf_cost = leaf_tests(count as u32) * task.bounds.half_area();
     if cost >= leaf_cost && count as u32 <= MAX_LEAF {
         return None;
     }
@@ -371,7 +376,7 @@ impl Bvh {
         };
         let (root, depth_max) = build(&mut order, &items, task, &mut nodes, 0);
         nodes[0] = root;
-        let triangles = order
+        let triangles: Vec<BvhTriangle> = order
             .iter()
             .map(|&i| {
                 let [a, b, c] = corners[i as usize];
@@ -385,7 +390,7 @@ impl Bvh {
                 }
             })
             .collect();
-        let wide = WideBvh::collapse(&nodes);
+        let wide = WideBvh::collapse(&nodes, &triangles);
         Bvh {
             nodes,
             triangles,
@@ -462,7 +467,7 @@ fn sweep(
         acc.grow(&bin_boxes[k]);
         count += bin_counts[k];
         right_cost[k] = if count > 0 {
-            count as f32 * acc.half_area()
+            leaf_tests(count) * acc.half_area()
         } else {
             f32::INFINITY
         };
@@ -475,8 +480,9 @@ fn sweep(
         if count == 0 {
             continue;
         }
-        let cost =
-            TRAVERSAL_COST * bounds.half_area() + count as f32 * acc.half_area() + right_cost[k];
+        let cost = TRAVERSAL_COST * bounds.half_area()
+            + leaf_tests(count) * acc.half_area()
+            + right_cost[k];
         if cost.is_finite() && best.is_none_or(|(_, _, c)| cost < c) {
             *best = Some((axis, k, cost));
         }
@@ -543,7 +549,7 @@ mod tests {
             };
             let left_count = match split {
                 Some((axis, bin, cost)) => {
-                    let leaf_cost = task.count as f32 * bounds.half_area();
+                    let leaf_cost = leaf_tests(task.count as u32) * bounds.half_area();
                     if cost >= leaf_cost && task.count as u32 <= MAX_LEAF {
                         continue;
                     }

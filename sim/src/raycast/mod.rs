@@ -23,6 +23,7 @@
 //! ```
 
 mod batch;
+mod block;
 mod bvh;
 mod eye_cut;
 mod primary;
@@ -36,6 +37,7 @@ pub use bvh::{Bvh, BvhNode, BvhTriangle, MAX_DEPTH};
 pub use eye_cut::EyeCut;
 pub use primary::{MIN_GRID_Z, PrimaryGrid, PrimaryView};
 
+use block::LaneShear;
 use glam::Vec3;
 use triangle::{WatertightRay, closest_point_on_triangle};
 
@@ -111,6 +113,8 @@ struct PreparedRay {
     origin: Vec3,
     inv_dir: Vec3,
     tri: WatertightRay,
+    /// The same shear for the wide tree's four-triangle blocks.
+    lanes: LaneShear,
 }
 
 impl PreparedRay {
@@ -119,16 +123,24 @@ impl PreparedRay {
         origin: Vec3::ZERO,
         inv_dir: Vec3::ZERO,
         tri: WatertightRay::PLACEHOLDER,
+        lanes: LaneShear::PLACEHOLDER,
     };
 
+    /// Whether [`Self::new`] prepares the ray: a finite origin and a finite, non-zero direction.
+    #[inline(always)]
+    fn accepts(origin: Vec3, dir: Vec3) -> bool {
+        origin.is_finite() && dir.is_finite() && dir != Vec3::ZERO
+    }
+
     fn new(origin: Vec3, dir: Vec3) -> Option<Self> {
-        if !(origin.is_finite() && dir.is_finite()) || dir == Vec3::ZERO {
+        if !Self::accepts(origin, dir) {
             return None;
         }
         Some(Self {
             origin,
             inv_dir: dir.recip(),
             tri: WatertightRay::new(origin, dir),
+            lanes: LaneShear::new(dir),
         })
     }
 

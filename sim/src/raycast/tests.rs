@@ -377,14 +377,25 @@ fn assert_wide_equals_binary(mesh: &TriMesh, bvh: &Bvh, label: &str, rays: usize
 fn wide_tree_covers_every_leaf_once() {
     let mesh = tube_network(9.0, 60.0, 4, 24, 0.5);
     let bvh = Bvh::new(&mesh).expect("builds");
-    // The wide leaves are exactly the binary leaves; every wide node is reached once and its
-    // children come after it (depth-first order).
-    let mut binary_leaves: Vec<(u32, u32, [f32; 3], [f32; 3])> = bvh
+    // The wide leaves are exactly the binary leaves, with the same triangles in the same order;
+    // every wide node is reached once and its children come after it (depth-first order); each
+    // leaf's blocks are its own.
+    type Leaf = (Vec<(u32, [[f32; 3]; 3])>, [f32; 3], [f32; 3]);
+    let mut binary_leaves: Vec<Leaf> = bvh
         .nodes
         .iter()
         .filter(|n| n.is_leaf())
-        .map(|n| (n.left_or_first, n.count, n.min, n.max))
+        .map(|n| {
+            let tris =
+                &bvh.triangles[n.left_or_first as usize..(n.left_or_first + n.count) as usize];
+            let tris = tris
+                .iter()
+                .map(|t| (t.triangle, [t.v0, t.v1, t.v2]))
+                .collect();
+            (tris, n.min, n.max)
+        })
         .collect();
+    let mut block_users = vec![0u32; bvh.wide.blocks.len()];
     let mut wide_leaves = Vec::new();
     let mut reached = vec![0u32; bvh.wide.nodes.len()];
     let mut stack = vec![0usize];
@@ -398,7 +409,16 @@ fn wide_tree_covers_every_leaf_once() {
             let lo = [node.lo[0][lane], node.lo[1][lane], node.lo[2][lane]];
             let hi = [node.hi[0][lane], node.hi[1][lane], node.hi[2][lane]];
             if node.count[lane] > 0 {
-                wide_leaves.push((node.child[lane], node.count[lane], lo, hi));
+                let (first, count) = (node.child[lane], node.count[lane]);
+                for j in 0..block::blocks_of(count) {
+                    block_users[first as usize + j] += 1;
+                }
+                let tris = bvh
+                    .wide
+                    .leaf_triangles(first, count)
+                    .map(|(t, a, b, c)| (t, [a.to_array(), b.to_array(), c.to_array()]))
+                    .collect();
+                wide_leaves.push((tris, lo, hi));
             } else {
                 let c = node.child[lane] as usize;
                 assert!(c > i, "depth-first order");
@@ -408,7 +428,11 @@ fn wide_tree_covers_every_leaf_once() {
         }
     }
     assert!(reached.iter().all(|&r| r == 1));
-    let key = |l: &(u32, u32, [f32; 3], [f32; 3])| l.0;
+    assert!(
+        block_users.iter().all(|&u| u == 1),
+        "every block belongs to one leaf"
+    );
+    let key = |l: &Leaf| l.0[0].0;
     binary_leaves.sort_by_key(key);
     wide_leaves.sort_by_key(key);
     assert_eq!(wide_leaves, binary_leaves);

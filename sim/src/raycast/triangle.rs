@@ -52,16 +52,6 @@ impl WatertightRay {
         }
     }
 
-    /// The shear of the ray's direction (for tests on corners already relative to the origin).
-    pub fn shear(&self) -> &RayShear {
-        &self.shear
-    }
-
-    /// The ray from `origin` whose direction `shear` was prepared from.
-    pub fn with_shear(origin: Vec3, shear: RayShear) -> Self {
-        Self { origin, shear }
-    }
-
     /// Intersects the triangle `(a, b, c)` (either side), accepting `t` in `(t_min, t_max]` (the
     /// closed upper end lets closest-hit searches break exact ties by triangle index).
     /// Edges and vertices shared by two triangles are never missed by both (the test is
@@ -80,27 +70,33 @@ impl WatertightRay {
     }
 }
 
+/// The paper's axis permutation `[kx, ky, kz]` of `dir` (`kz` the dimension where it is
+/// largest) and its shear `[Sx, Sy, Sz]`: what [`RayShear`] writes as rows and
+/// [`super::block::LaneShear`] keeps as indices.
+#[inline(always)]
+pub(crate) fn permutation(dir: Vec3) -> ([usize; 3], [f32; 3]) {
+    let a = dir.abs();
+    let d = dir.to_array();
+    // kz: the dimension where the direction is largest; kx and ky follow it cyclically.
+    let kz = if a.x >= a.y && a.x >= a.z {
+        0
+    } else if a.y >= a.z {
+        1
+    } else {
+        2
+    };
+    let (mut kx, mut ky) = [(1, 2), (2, 0), (0, 1)][kz];
+    // Swap to keep the winding (and so the sign of the determinant) consistent.
+    if d[kz] < 0.0 {
+        std::mem::swap(&mut kx, &mut ky);
+    }
+    ([kx, ky, kz], [d[kx] / d[kz], d[ky] / d[kz], 1.0 / d[kz]])
+}
+
 impl RayShear {
     /// Prepares the direction `dir`; it need not be unit length but must not be zero.
     pub fn new(dir: Vec3) -> Self {
-        let a = dir.abs();
-        let d = dir.to_array();
-        // kz: the dimension where the direction is largest; kx and ky follow it cyclically.
-        let kz = if a.x >= a.y && a.x >= a.z {
-            0
-        } else if a.y >= a.z {
-            1
-        } else {
-            2
-        };
-        let (mut kx, mut ky) = [(1, 2), (2, 0), (0, 1)][kz];
-        // Swap to keep the winding (and so the sign of the determinant) consistent.
-        if d[kz] < 0.0 {
-            std::mem::swap(&mut kx, &mut ky);
-        }
-        let sx = d[kx] / d[kz];
-        let sy = d[ky] / d[kz];
-        let sz = 1.0 / d[kz];
+        let ([kx, ky, kz], [sx, sy, sz]) = permutation(dir);
         // Each entry is the matrix form's `e_k − S·e_kz` (or `Sz·e_kz`) written out, operation for
         // operation, so that zeros keep their signs and a NaN shear spreads as it did: no axis
         // vectors are built, which made this a fifth of a rasterised frame's cost.
@@ -192,43 +188,6 @@ impl RayShear {
             u: e_v * inv_det,
             v: e_w * inv_det,
         })
-    }
-}
-
-impl RayShear {
-    /// [`Self::intersect`] without its early exits: whether the ray hits, and the hit (garbage
-    /// when it does not). The same arithmetic, so a hit is bit for bit the same; for loops whose
-    /// hits and misses alternate unpredictably, where a mispredicted exit costs more than the
-    /// arithmetic it skips.
-    #[inline(always)]
-    pub fn intersect_select(
-        &self,
-        a: Vec3,
-        b: Vec3,
-        c: Vec3,
-        t_min: f32,
-        t_max: f32,
-    ) -> (bool, TriangleHit) {
-        let (e_u, e_v, e_w) = self.edge_functions(a, b, c);
-        let outside =
-            ((e_u < 0.0) | (e_v < 0.0) | (e_w < 0.0)) & ((e_u > 0.0) | (e_v > 0.0) | (e_w > 0.0));
-        let det = e_u + e_v + e_w;
-        let t_scaled = self.scaled_t(a, b, c, (e_u, e_v, e_w));
-        let (lo, hi) = (t_min * det, t_max * det);
-        let out_of_range = if det > 0.0 {
-            (t_scaled <= lo) | (t_scaled > hi)
-        } else {
-            (t_scaled >= lo) | (t_scaled < hi)
-        };
-        let inv_det = 1.0 / det;
-        (
-            !outside & (det != 0.0) & !out_of_range,
-            TriangleHit {
-                t: t_scaled * inv_det,
-                u: e_v * inv_det,
-                v: e_w * inv_det,
-            },
-        )
     }
 }
 
@@ -408,95 +367,6 @@ mod tests {
             {
                 assert_eq!(bits(got), bits(want), "direction {d:?}");
             }
-        }
-    }
-
-    /// The select form decides every hit as the early-exit form does and gives the same hit
-    /// bit for bit: on random rays and triangles, on shared edges and vertices (the f64 redo),
-    /// degenerate triangles, both windings, hits at the range's ends, and non-finite input.
-    #[test]
-    fn select_form_equals_the_early_exit_form() {
-        let bits = |h: TriangleHit| [h.t, h.u, h.v].map(f32::to_bits);
-        let check = |ray: &WatertightRay, tri: [Vec3; 3], t_min: f32, t_max: f32| {
-            let [a, b, c] = tri;
-            let want = ray.intersect(a, b, c, t_min, t_max);
-            let o = ray.origin;
-            let (hit, h) = ray
-                .shear()
-                .intersect_select(a - o, b - o, c - o, t_min, t_max);
-            assert_eq!(hit, want.is_some(), "{tri:?} {t_min} {t_max}");
-            if let Some(w) = want {
-                assert_eq!(bits(h), bits(w), "{tri:?}");
-            }
-            usize::from(hit)
-        };
-        let mut state = 0x2545_f491_u32;
-        let mut next = move || {
-            // xorshift32: enough spread for geometry, no dependency on the seeding scheme.
-            state ^= state << 13;
-            state ^= state >> 17;
-            state ^= state << 5;
-            (state as f32 / u32::MAX as f32) * 2.0 - 1.0
-        };
-        let mut hits = 0;
-        for i in 0..20_000 {
-            let origin = Vec3::new(next(), next(), next());
-            let dir = Vec3::new(next(), next(), next() + 2.0 * (i % 2) as f32);
-            let ray = WatertightRay::new(origin, dir);
-            let centre = origin + dir * (1.0 + 4.0 * next().abs());
-            let mut corner = || centre + Vec3::new(next(), next(), next()) * 0.8;
-            let tri = [corner(), corner(), corner()];
-            let t_min = if i % 3 == 0 { 2.0 * next().abs() } else { 0.0 };
-            let t_max = if i % 5 == 0 { 3.0 * next().abs() } else { 1e4 };
-            hits += check(&ray, tri, t_min, t_max);
-            // Reversed winding, and a degenerate (collinear) triangle.
-            hits += check(&ray, [tri[0], tri[2], tri[1]], t_min, t_max);
-            check(
-                &ray,
-                [tri[0], tri[1], (tri[0] + tri[1]) * 0.5],
-                t_min,
-                t_max,
-            );
-        }
-        assert!(hits > 5_000, "{hits} hits: the random cases must hit often");
-        // Through a shared edge and a shared vertex (edge functions exactly zero), and at the
-        // range's ends: an axis ray onto a unit square's two triangles at z = 5.
-        let square = [
-            [
-                Vec3::new(-1.0, -1.0, 5.0),
-                Vec3::new(1.0, -1.0, 5.0),
-                Vec3::new(1.0, 1.0, 5.0),
-            ],
-            [
-                Vec3::new(-1.0, -1.0, 5.0),
-                Vec3::new(1.0, 1.0, 5.0),
-                Vec3::new(-1.0, 1.0, 5.0),
-            ],
-        ];
-        for origin in [
-            Vec3::ZERO,
-            Vec3::new(0.5, 0.5, 0.0),
-            Vec3::new(-1.0, -1.0, 0.0),
-        ] {
-            let ray = WatertightRay::new(origin, Vec3::Z);
-            for tri in square {
-                for (t_min, t_max) in [(0.0, 1e4), (0.0, 5.0), (5.0, 1e4), (4.0, 4.5)] {
-                    check(&ray, tri, t_min, t_max);
-                }
-            }
-        }
-        // Non-finite input never hits in either form.
-        for bad in [f32::NAN, f32::INFINITY] {
-            let ray = WatertightRay::new(Vec3::ZERO, Vec3::new(0.0, bad, 1.0));
-            check(&ray, square[0], 0.0, 1e4);
-            let ray = WatertightRay::new(Vec3::ZERO, Vec3::Z);
-            check(
-                &ray,
-                [square[0][0], Vec3::new(bad, 0.0, 5.0), square[0][2]],
-                0.0,
-                1e4,
-            );
-            check(&ray, square[0], 0.0, bad);
         }
     }
 }

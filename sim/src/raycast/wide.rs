@@ -8,9 +8,11 @@
 //! leaves, so the triangles stay in [`super::Bvh::triangles`] order and no triangle is stored
 //! twice. The binary tree stays the source of truth (and what the GPU uploads).
 
+use glam::Vec3;
 use wide::f32x4;
 
-use super::{BvhNode, GAMMA3, MAX_DEPTH};
+use super::block::{LANES, TriBlock, blocks_of, lane_mask, push_leaf};
+use super::{BvhNode, BvhTriangle, GAMMA3, MAX_DEPTH};
 
 /// Children per node.
 pub(crate) const WIDTH: usize = 4;
@@ -21,8 +23,8 @@ pub(crate) const WIDE_STACK: usize = (WIDTH - 1) * MAX_DEPTH as usize + 1;
 /// One 4-wide node, 128 bytes (two cache lines), aligned so it never straddles a third.
 ///
 /// Slot `i` is a child box `lo[axis][i] ..= hi[axis][i]` and either an internal node
-/// (`count[i] == 0`, `child[i]` indexes [`WideBvh::nodes`]) or a leaf (`count[i] > 0`, triangles
-/// `child[i] .. child[i] + count[i]` of the binary tree's triangle array). Unused slots have an
+/// (`count[i] == 0`, `child[i]` indexes [`WideBvh::nodes`]) or a leaf (`count[i] > 0`
+/// triangles in the [`blocks_of`]`(count[i])` blocks of [`WideBvh::blocks`] from `child[i]`). Unused slots have an
 /// inverted box (`lo = +∞`, `hi = −∞`), which [`entered`] masks out.
 #[repr(C, align(64))]
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -51,6 +53,9 @@ impl WideNode {
 pub(crate) struct WideBvh {
     /// Nodes; node 0 is the root.
     pub nodes: Vec<WideNode>,
+    /// The leaves' triangles, four to a block, each leaf starting a block (in the order the
+    /// depth-first collapse meets the leaves).
+    pub blocks: Vec<TriBlock>,
     /// Wide nodes on the longest root-to-leaf path (1 for a lone root).
     pub levels: u32,
 }
@@ -211,21 +216,51 @@ impl WideBvh {
         (WIDTH - 1) * self.levels as usize + 1
     }
 
-    /// Collapses a binary tree (root at `nodes[0]`, siblings adjacent): each wide node takes its
-    /// binary node's two children and repeatedly opens the internal child of largest surface
-    /// area until it has four children or only leaves. Deterministic.
-    pub fn collapse(binary: &[BvhNode]) -> WideBvh {
-        let mut nodes = Vec::with_capacity(binary.len() / 2 + 1);
+    /// Collapses a binary tree (root at `nodes[0]`, siblings adjacent) over `triangles`: each
+    /// wide node takes its binary node's two children and repeatedly opens the internal child of
+    /// largest surface area until it has four children or only leaves. Deterministic.
+    pub fn collapse(binary: &[BvhNode], triangles: &[BvhTriangle]) -> WideBvh {
+        let mut out = Collapse {
+            binary,
+            triangles,
+            nodes: Vec::with_capacity(binary.len() / 2 + 1),
+            blocks: Vec::with_capacity(triangles.len() / 2),
+        };
         let root = &binary[0];
         let levels = if root.is_leaf() {
             let mut node = WideNode::EMPTY;
-            set_slot(&mut node, 0, root, root.left_or_first, root.count);
-            nodes.push(node);
+            let first = out.leaf(root);
+            set_slot(&mut node, 0, root, first, root.count);
+            out.nodes.push(node);
             1
         } else {
-            collapse_into(binary, 0, &mut nodes).1
+            out.collapse_into(0).1
         };
-        WideBvh { nodes, levels }
+        WideBvh {
+            nodes: out.nodes,
+            blocks: out.blocks,
+            levels,
+        }
+    }
+
+    /// The triangles of the leaf whose first block is `first` and which holds `count`, in the
+    /// binary leaf's order: source triangle and corners (world millimetres).
+    #[inline(always)]
+    pub fn leaf_triangles(
+        &self,
+        first: u32,
+        count: u32,
+    ) -> impl Iterator<Item = (u32, Vec3, Vec3, Vec3)> + '_ {
+        let blocks = &self.blocks[first as usize..first as usize + blocks_of(count)];
+        blocks.iter().enumerate().flat_map(move |(j, block)| {
+            let valid = lane_mask(count, j);
+            (0..LANES)
+                .filter(move |&l| valid & (1 << l) != 0)
+                .map(move |l| {
+                    let (a, b, c) = block.corners(l);
+                    (block.triangle[l], a, b, c)
+                })
+        })
     }
 }
 
@@ -247,43 +282,64 @@ fn set_slot(node: &mut WideNode, i: usize, b: &BvhNode, child: u32, count: u32) 
     node.count[i] = count;
 }
 
-/// Appends the wide node for internal binary node `b` and (depth-first) its subtrees; returns
-/// its index and the wide levels of its subtree (itself included).
-fn collapse_into(binary: &[BvhNode], b: usize, out: &mut Vec<WideNode>) -> (u32, u32) {
-    let index = out.len();
-    out.push(WideNode::EMPTY);
-    let first = binary[b].left_or_first as usize;
-    let mut kids = [first, first + 1, 0, 0];
-    let mut n = 2;
-    while n < WIDTH {
-        // The internal child with the largest area (first on ties) is opened in place, so the
-        // children keep the binary tree's left-to-right order.
-        let mut pick: Option<(usize, f32)> = None;
-        for (j, &k) in kids[..n].iter().enumerate() {
-            if !binary[k].is_leaf() {
-                let area = half_area(&binary[k]);
-                if pick.is_none_or(|(_, a)| area > a) {
-                    pick = Some((j, area));
+/// A collapse in progress: the binary tree and what has been laid out so far.
+struct Collapse<'a> {
+    binary: &'a [BvhNode],
+    triangles: &'a [BvhTriangle],
+    nodes: Vec<WideNode>,
+    blocks: Vec<TriBlock>,
+}
+
+impl Collapse<'_> {
+    /// Lays out binary leaf `leaf`'s triangles as blocks; returns the first.
+    fn leaf(&mut self, leaf: &BvhNode) -> u32 {
+        let first = leaf.left_or_first as usize;
+        push_leaf(
+            &self.triangles[first..first + leaf.count as usize],
+            &mut self.blocks,
+        )
+    }
+
+    /// Appends the wide node for internal binary node `b` and (depth-first) its subtrees;
+    /// returns its index and the wide levels of its subtree (itself included).
+    fn collapse_into(&mut self, b: usize) -> (u32, u32) {
+        let binary = self.binary;
+        let index = self.nodes.len();
+        self.nodes.push(WideNode::EMPTY);
+        let first = binary[b].left_or_first as usize;
+        let mut kids = [first, first + 1, 0, 0];
+        let mut n = 2;
+        while n < WIDTH {
+            // The internal child with the largest area (first on ties) is opened in place, so the
+            // children keep the binary tree's left-to-right order.
+            let mut pick: Option<(usize, f32)> = None;
+            for (j, &k) in kids[..n].iter().enumerate() {
+                if !binary[k].is_leaf() {
+                    let area = half_area(&binary[k]);
+                    if pick.is_none_or(|(_, a)| area > a) {
+                        pick = Some((j, area));
+                    }
                 }
             }
+            let Some((j, _)) = pick else { break };
+            let l = binary[kids[j]].left_or_first as usize;
+            kids.copy_within(j + 1..n, j + 2);
+            kids[j] = l;
+            kids[j + 1] = l + 1;
+            n += 1;
         }
-        let Some((j, _)) = pick else { break };
-        let l = binary[kids[j]].left_or_first as usize;
-        kids.copy_within(j + 1..n, j + 2);
-        kids[j] = l;
-        kids[j + 1] = l + 1;
-        n += 1;
-    }
-    let mut levels = 1;
-    for (i, &k) in kids[..n].iter().enumerate() {
-        let node = &binary[k];
-        if node.is_leaf() {
-            set_slot(&mut out[index], i, node, node.left_or_first, node.count);
-        } else {
-            let (child, below) = collapse_into(binary, k, out);
-            levels = levels.max(below + 1);
-            set_slot(&mut out[index], i, node, child, 0);
+        let mut levels = 1;
+        for (i, &k) in kids[..n].iter().enumerate() {
+            let node = &binary[k];
+            if node.is_leaf() {
+                let first = self.leaf(node);
+                set_slot(&mut self.nodes[index], i, node, first, node.count);
+            } else {
+                let (child, below) = self.collapse_into(k);
+                levels = levels.max(below + 1);
+                set_slot(&mut self.nodes[index], i, node, child, 0);
+            }
         }
+        (index as u32, levels)
     }
-    (index as u32, levels)
 }

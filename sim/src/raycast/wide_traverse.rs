@@ -7,10 +7,11 @@ use glam::Vec3;
 
 use wide::f32x4;
 
+use super::block::{LaneShear, blocks_of, lane_mask};
 use super::wide::{
     RayLanes, WIDE_STACK, WIDTH, WideNode, box_distance_squared4, enter4, entered, slab4,
 };
-use super::{Bvh, Hit, PACKET_SIZE, PreparedRay, corners};
+use super::{Bvh, Hit, PACKET_SIZE, PreparedRay};
 
 /// The lanes of `mask`, sorted by `key` ascending (stable: lower lanes first on ties); returns
 /// them and how many there are.
@@ -120,14 +121,30 @@ impl BestHit {
 impl Bvh {
     /// Closest hit of a prepared ray with `t_min < t ≤ t_max` on the wide tree.
     pub(super) fn intersect_wide(&self, ray: &PreparedRay, t_min: f32, t_max: f32) -> Option<Hit> {
+        let mut best = BestHit::none(t_max);
+        let (origin, inv_dir) = (ray.origin.to_array(), ray.inv_dir.to_array());
+        self.walk_from_root(origin, inv_dir, &ray.lanes, t_min, &mut best);
+        best.hit()
+    }
+
+    /// [`Self::walk_wide`] from the root: improves `best` with every hit of the ray from
+    /// `origin` (inverse direction `inv_dir`, triangle shear `shear`) with `t_min < t ≤ best.t`.
+    pub(super) fn walk_from_root(
+        &self,
+        origin: [f32; 3],
+        inv_dir: [f32; 3],
+        shear: &LaneShear,
+        t_min: f32,
+        best: &mut BestHit,
+    ) {
         // A fixed array keeps the common case allocation-free; sizing it by the tree rather
         // than by `MAX_DEPTH` keeps its initialisation (a memset per ray) small.
         if self.wide.stack_need() <= SMALL_STACK {
             let mut stack = [Pending::ZERO; SMALL_STACK];
-            self.intersect_wide_with(ray, t_min, t_max, &mut stack, &[])
+            self.walk_wide(origin, inv_dir, shear, t_min, best, &mut stack, 0, 0, 0);
         } else {
             let mut stack = vec![Pending::ZERO; self.wide.stack_need()];
-            self.intersect_wide_with(ray, t_min, t_max, &mut stack, &[])
+            self.walk_wide(origin, inv_dir, shear, t_min, best, &mut stack, 0, 0, 0);
         }
     }
 
@@ -177,13 +194,17 @@ impl Bvh {
             count = stack[sp].count;
         }
         let mut best = BestHit::none(t_max);
-        self.walk_wide(ray, t_min, &mut best, stack, sp, child, count);
+        let (origin, inv_dir) = (ray.origin.to_array(), ray.inv_dir.to_array());
+        self.walk_wide(
+            origin, inv_dir, &ray.lanes, t_min, &mut best, stack, sp, child, count,
+        );
         best.hit()
     }
 
     /// The single-ray walk below one item of the wide tree (node `child` when `count == 0`, else
     /// a leaf's triangles), then below the `sp` items already on `stack`: improves `best` with
-    /// every hit with `t_min < t ≤ best.t` (the closest-hit tie rule as elsewhere).
+    /// every hit with `t_min < t ≤ best.t` (the closest-hit tie rule as elsewhere) of the ray
+    /// from `origin` with inverse direction `inv_dir` and triangle shear `shear`.
     #[allow(
         clippy::too_many_arguments,
         reason = "the walk's whole state, passed in registers"
@@ -191,7 +212,9 @@ impl Bvh {
     #[inline(always)]
     pub(super) fn walk_wide(
         &self,
-        ray: &PreparedRay,
+        origin: [f32; 3],
+        inv_dir: [f32; 3],
+        shear: &LaneShear,
         t_min: f32,
         best: &mut BestHit,
         stack: &mut [Pending],
@@ -200,20 +223,15 @@ impl Bvh {
         mut count: u32,
     ) {
         let nodes = &self.wide.nodes;
-        let lanes = RayLanes::new(ray.origin.to_array(), ray.inv_dir.to_array());
+        let lanes = RayLanes::new(origin, inv_dir);
         let t_min4 = f32x4::splat(t_min);
         loop {
             if count > 0 {
                 let first = child as usize;
-                for tri in &self.triangles[first..first + count as usize] {
-                    let (a, b, c) = corners(tri);
-                    let o = ray.origin;
-                    // Select form: whether a triangle is hit alternates unpredictably.
-                    let (hit, h) =
-                        ray.tri
-                            .shear()
-                            .intersect_select(a - o, b - o, c - o, t_min, best.t);
-                    best.offer_if(hit, tri.triangle, h.t, h.u, h.v);
+                let blocks = &self.wide.blocks[first..first + blocks_of(count)];
+                for (j, block) in blocks.iter().enumerate() {
+                    let corners = block.relative_to(origin);
+                    shear.offer4(&corners, &block.triangle, lane_mask(count, j), t_min, best);
                 }
             } else {
                 let node: &WideNode = &nodes[child as usize];
@@ -329,7 +347,6 @@ impl Bvh {
                     ))
                 });
             if let Some((p, start, count)) = leaf {
-                let tris = &self.triangles[start..start + count];
                 for k in first..m {
                     // The first ray is known to enter; the others are checked before the tests.
                     if k != first {
@@ -338,13 +355,13 @@ impl Bvh {
                             continue;
                         }
                     }
-                    for tri in tris {
-                        let (a, b, c) = corners(tri);
+                    for (triangle, a, b, c) in self.wide.leaf_triangles(start as u32, count as u32)
+                    {
                         if let Some(h) = prepared[k].tri.intersect(a, b, c, lo[k], best_t[k])
-                            && (h.t < best_t[k] || best[k].is_none_or(|(i, _, _)| tri.triangle < i))
+                            && (h.t < best_t[k] || best[k].is_none_or(|(i, _, _)| triangle < i))
                         {
                             best_t[k] = h.t;
-                            best[k] = Some((tri.triangle, h.u, h.v));
+                            best[k] = Some((triangle, h.u, h.v));
                         }
                     }
                 }
@@ -464,9 +481,7 @@ impl Bvh {
             sp -= 1;
             let (child, count) = stack[sp];
             if count > 0 {
-                let first = child as usize;
-                for tri in &self.triangles[first..first + count as usize] {
-                    let (a, b, c) = corners(tri);
+                for (_, a, b, c) in self.wide.leaf_triangles(child, count) {
                     if let Some(h) = ray.tri.intersect(a, b, c, t_min, t_max)
                         && visit(h.t)
                     {
