@@ -18,7 +18,7 @@ use glam::Vec3;
 use wide::f32x4;
 
 use super::block::{LaneShear, blocks_of, lane_mask};
-use super::wide::{RayLanes, WIDTH, WideNode, box_distance_squared4, enter4};
+use super::wide::{BoxesFrom, WIDTH, WideNode, box_distance_squared4};
 use super::wide_traverse::{BestHit, Pending as WalkPending, SMALL_STACK};
 use super::{Bvh, GAMMA3, Hit, PreparedRay};
 
@@ -265,11 +265,13 @@ fn expand(
         batch.arena.resize(group_end, Entry::ZERO);
     }
     let mut count = [0usize; WIDTH];
+    // The boxes relative to the eye once for the whole list, as each ray's test would round them.
+    let boxes = BoxesFrom::new(node, &origin.map(f32x4::splat));
     for k in start..start + len {
         let r = batch.arena[k].ray;
         let state = &batch.rays[r as usize];
-        let lanes = RayLanes::new(origin, state.inv_dir);
-        let (near4, mask) = enter4(node, &lanes, f32x4::splat(state.t_min), state.best.t);
+        let inv_dir = state.inv_dir.map(f32x4::splat);
+        let (near4, mask) = boxes.enter4(&inv_dir, f32x4::splat(state.t_min), state.best.t);
         let near = near4.to_array();
         // Every lane is written; only an entered one advances its list.
         for lane in 0..WIDTH {

@@ -330,8 +330,14 @@ mod tests {
         }
         // An edge function that rounds to zero in f32 but is negative in f64 (the origin just
         // outside edge bc): only the f64 redo finds the miss; its mirror image hits either way.
-        let (b, c) = (Vec3::new(1.0, 3.0, 5.0), Vec3::new(-0.333_333_34, -1.0, 5.0));
-        let near_edge = [[Vec3::new(-1.0, 1.0, 5.0), b, c], [Vec3::new(1.0, -1.0, 5.0), b, c]];
+        let (b, c) = (
+            Vec3::new(1.0, 3.0, 5.0),
+            Vec3::new(-0.333_333_34, -1.0, 5.0),
+        );
+        let near_edge = [
+            [Vec3::new(-1.0, 1.0, 5.0), b, c],
+            [Vec3::new(1.0, -1.0, 5.0), b, c],
+        ];
         assert_eq!(check(Vec3::ZERO, Vec3::Z, &near_edge, 0.0, 1e4), 1);
         assert_eq!(check(Vec3::ZERO, Vec3::Z, &near_edge[..1], 0.0, 1e4), 0);
     }

@@ -190,23 +190,51 @@ fn max4(a: f32x4, b: f32x4) -> f32x4 {
 /// comes from one compare and `movmskps` rather than four scalar compares.
 #[inline(always)]
 pub(crate) fn enter4(node: &WideNode, ray: &RayLanes, t_min: f32x4, t_max: f32) -> (f32x4, u32) {
-    let widen = f32x4::splat(1.0 + 2.0 * GAMMA3);
-    let lo_x = f32x4::from_array(node.lo[0]);
-    let hi_x = f32x4::from_array(node.hi[0]);
-    let lx = (lo_x - ray.origin[0]) * ray.inv_dir[0];
-    let hx = (hi_x - ray.origin[0]) * ray.inv_dir[0];
-    let ly = (f32x4::from_array(node.lo[1]) - ray.origin[1]) * ray.inv_dir[1];
-    let hy = (f32x4::from_array(node.hi[1]) - ray.origin[1]) * ray.inv_dir[1];
-    let lz = (f32x4::from_array(node.lo[2]) - ray.origin[2]) * ray.inv_dir[2];
-    let hz = (f32x4::from_array(node.hi[2]) - ray.origin[2]) * ray.inv_dir[2];
-    let near = max4(max4(max4(min4(lx, hx), min4(ly, hy)), min4(lz, hz)), t_min);
-    let far = min4(
-        min4(min4(max4(lx, hx), max4(ly, hy)), max4(lz, hz)),
-        f32x4::splat(t_max),
-    ) * widen;
-    // Real boxes have `lo <= hi`; unused slots are inverted.
-    let mask = near.simd_le(far) & lo_x.simd_le(hi_x);
-    (near, mask.to_bitmask())
+    BoxesFrom::new(node, &ray.origin).enter4(&ray.inv_dir, t_min, t_max)
+}
+
+/// A node's four child boxes relative to a ray origin, for the rays of one eye: what
+/// [`enter4`] computes before it scales by the ray's inverse direction.
+#[derive(Clone, Copy)]
+pub(crate) struct BoxesFrom {
+    lo: [f32x4; 3],
+    hi: [f32x4; 3],
+    /// The lanes that hold a child (`lo <= hi`; unused slots are inverted), as a bit mask.
+    real: u32,
+}
+
+impl BoxesFrom {
+    /// `node`'s boxes relative to `origin` (splatted per axis).
+    #[inline(always)]
+    pub fn new(node: &WideNode, origin: &[f32x4; 3]) -> BoxesFrom {
+        let lo = node.lo.map(f32x4::from_array);
+        let hi = node.hi.map(f32x4::from_array);
+        let real = lo[0].simd_le(hi[0]).to_bitmask();
+        BoxesFrom {
+            lo: std::array::from_fn(|a| lo[a] - origin[a]),
+            hi: std::array::from_fn(|a| hi[a] - origin[a]),
+            real,
+        }
+    }
+
+    /// [`enter4`] for the ray from the boxes' origin with inverse direction `inv_dir` (splatted
+    /// per axis).
+    #[inline(always)]
+    pub fn enter4(&self, inv_dir: &[f32x4; 3], t_min: f32x4, t_max: f32) -> (f32x4, u32) {
+        let widen = f32x4::splat(1.0 + 2.0 * GAMMA3);
+        let lx = self.lo[0] * inv_dir[0];
+        let hx = self.hi[0] * inv_dir[0];
+        let ly = self.lo[1] * inv_dir[1];
+        let hy = self.hi[1] * inv_dir[1];
+        let lz = self.lo[2] * inv_dir[2];
+        let hz = self.hi[2] * inv_dir[2];
+        let near = max4(max4(max4(min4(lx, hx), min4(ly, hy)), min4(lz, hz)), t_min);
+        let far = min4(
+            min4(min4(max4(lx, hx), max4(ly, hy)), max4(lz, hz)),
+            f32x4::splat(t_max),
+        ) * widen;
+        (near, near.simd_le(far).to_bitmask() & self.real)
+    }
 }
 
 impl WideBvh {
