@@ -112,6 +112,23 @@ impl RayBatch {
         )
     }
 
+    /// Adds a ray already prepared: its inverse direction, clip range and shear (what
+    /// [`Self::push`] computes from an accepted direction).
+    pub(crate) fn push_prepared(
+        &mut self,
+        inv_dir: [f32; 3],
+        t_min: f32,
+        t_max: f32,
+        shear: LaneShear,
+    ) -> usize {
+        self.push_state(inv_dir, t_min, t_max, Some(shear))
+    }
+
+    /// The eye the batch holds rays from.
+    pub(crate) fn origin(&self) -> Vec3 {
+        self.origin
+    }
+
     /// Adds a ray that never hits (a pixel without a ray), keeping indices aligned with pixels.
     pub fn push_none(&mut self) -> usize {
         self.push_state([0.0; 3], 0.0, 0.0, None)
@@ -311,4 +328,85 @@ fn expand(
         }
     }
     group_end
+}
+
+#[cfg(test)]
+mod tests {
+    use glam::{Mat3, Quat};
+
+    use super::*;
+    use crate::raycast::PrimaryView;
+
+    /// Everything the walk reads of ray `i`, as bits.
+    fn ray_bits(batch: &RayBatch, i: usize) -> ([u32; 5], Option<[u32; 6]>) {
+        let r = &batch.rays[i];
+        let [x, y, z] = r.inv_dir.map(f32::to_bits);
+        let state = [x, y, z, r.t_min.to_bits(), r.best.t.to_bits()];
+        (state, batch.shear[i].map(|s| s.bits()))
+    }
+
+    /// Four rays at a time are prepared exactly as one at a time: random directions, exact axes
+    /// and ties between components (kz's tie rule), rays behind the camera, NaN and infinite
+    /// components, rotations that make world components exactly zero, counts that do not fill
+    /// the last four, and a non-finite eye.
+    #[test]
+    fn rays_prepared_four_at_a_time_equal_one_at_a_time() {
+        let mut state = 0x1234_5679_u32;
+        let mut next = move || {
+            // xorshift32: enough spread for directions, no dependency on the seeding scheme.
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            (state as f32 / u32::MAX as f32) * 2.0 - 1.0
+        };
+        let mut dirs: Vec<Vec3> = (0..997)
+            .map(|_| Vec3::new(next(), next(), next().abs() + 0.05).normalize())
+            .collect();
+        let s = std::f32::consts::FRAC_1_SQRT_2;
+        dirs.extend([
+            Vec3::Z,
+            Vec3::new(s, 0.0, s),
+            Vec3::new(-s, 0.0, s),
+            Vec3::new(0.0, -s, s),
+            Vec3::new(1.0, 1.0, 1.0).normalize(),
+            Vec3::new(-1.0, 1.0, 1.0).normalize(),
+            Vec3::new(0.0, 0.0, -1.0),
+            Vec3::new(1.0, 0.0, 0.0),
+            Vec3::new(0.3, 0.2, f32::NAN),
+            Vec3::new(f32::INFINITY, 0.2, 0.5),
+            Vec3::new(0.1, f32::NAN, 0.5),
+            Vec3::ZERO,
+        ]);
+        let rotations = [
+            Mat3::IDENTITY,
+            Mat3::from_quat(Quat::from_rotation_y(std::f32::consts::FRAC_PI_2)),
+            Mat3::from_quat(Quat::from_rotation_x(-std::f32::consts::FRAC_PI_2)),
+            Mat3::from_quat(Quat::from_euler(glam::EulerRot::XYZ, 0.3, -1.1, 2.5)),
+        ];
+        let eyes = [Vec3::new(1.0, -2.0, 3.0), Vec3::new(f32::NAN, 0.0, 0.0)];
+        let (mut one, mut four) = (RayBatch::new(), RayBatch::new());
+        for (rotation, eye) in rotations
+            .iter()
+            .flat_map(|r| eyes.iter().map(move |e| (r, e)))
+        {
+            let view = PrimaryView {
+                origin_mm: *eye,
+                world_from_camera: *rotation,
+                near_mm: 0.1,
+                far_mm: 250.0,
+            };
+            for n in [dirs.len(), 6, 3, 0] {
+                one.reset(*eye);
+                four.reset(*eye);
+                for &d in &dirs[..n] {
+                    view.push_ray(&mut one, d);
+                }
+                assert_eq!(view.push_rays(&mut four, &dirs[..n]), 0);
+                assert_eq!(four.len(), n);
+                for (i, d) in dirs[..n].iter().enumerate() {
+                    assert_eq!(ray_bits(&four, i), ray_bits(&one, i), "ray {i} {d:?}");
+                }
+            }
+        }
+    }
 }

@@ -139,6 +139,55 @@ impl LaneShear {
         }
     }
 
+    /// The permutation and shear as bits, for tests that compare two ways of preparing a ray.
+    #[cfg(test)]
+    pub fn bits(&self) -> [u32; 6] {
+        let [kx, ky, kz] = self.k;
+        let [sx, sy, sz] = self.s.map(f32::to_bits);
+        [kx, ky, kz, sx, sy, sz]
+    }
+
+    /// The shear of four directions at once (lane `l` of `dir[axis]`, each finite and not
+    /// zero), with their inverse `1 / dir` (which holds `Sz`): lane for lane what [`Self::new`]
+    /// and `Vec3::recip` compute, bit for bit, with one vector division where they take four.
+    #[inline(always)]
+    pub fn new4(dir: [f32x4; 3]) -> ([LaneShear; LANES], [f32x4; 3]) {
+        let inv = dir.map(|x| f32x4::ONE / x);
+        let a = dir.map(f32x4::abs);
+        // kz: the dimension where the direction is largest (the first on ties), as `permutation`.
+        let x_largest = a[0].simd_ge(a[1]) & a[0].simd_ge(a[2]);
+        let y_largest = a[1].simd_ge(a[2]);
+        let pick = |v: [f32x4; 3]| x_largest.select(v[0], y_largest.select(v[1], v[2]));
+        let d_kz = pick(dir);
+        let d_kx = pick([dir[1], dir[2], dir[0]]);
+        let d_ky = pick([dir[2], dir[0], dir[1]]);
+        // kx and ky swap where the direction points down kz, keeping the winding.
+        let down = d_kz.simd_lt(f32x4::ZERO);
+        let (d_kx, d_ky) = (down.select(d_ky, d_kx), down.select(d_kx, d_ky));
+        let sx = (d_kx / d_kz).to_array();
+        let sy = (d_ky / d_kz).to_array();
+        let sz = pick(inv).to_array();
+        let (x_largest, y_largest) = (x_largest.to_bitmask(), y_largest.to_bitmask());
+        let down = down.to_bitmask();
+        let shears = std::array::from_fn(|l| {
+            let bit = |m: u32| m >> l & 1 != 0;
+            let kz = if bit(x_largest) {
+                0
+            } else if bit(y_largest) {
+                1
+            } else {
+                2
+            };
+            let (kx, ky) = [(1, 2), (2, 0), (0, 1)][kz as usize];
+            let (kx, ky) = if bit(down) { (ky, kx) } else { (kx, ky) };
+            LaneShear {
+                k: [kx, ky, kz],
+                s: [sx[l], sy[l], sz[l]],
+            }
+        });
+        (shears, inv)
+    }
+
     /// The watertight test of the ray against the `valid` lanes of a block with corners `c`
     /// relative to the ray's origin, accepting `t` in `(t_min, t_max]`: lane for lane the
     /// arithmetic of [`super::triangle::RayShear::intersect`], so the same hits with the same
@@ -186,7 +235,7 @@ impl LaneShear {
     /// relative to the origin, source triangles `triangle`) with `t_min < t ≤ best.t`, by the
     /// closest-hit tie rule.
     #[inline(always)]
-    pub fn offer4(
+    pub(super) fn offer4(
         &self,
         c: &Corners4,
         triangle: &[u32; LANES],

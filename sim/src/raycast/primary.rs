@@ -20,6 +20,7 @@ use glam::{Mat3, Vec3};
 use rayon::prelude::*;
 use wide::f32x4;
 
+use super::block::LaneShear;
 use super::triangle::RayShear;
 use super::{Bvh, BvhNode, EyeCut, Hit, RayBatch, STACK};
 
@@ -103,6 +104,48 @@ impl PrimaryView {
             Some((dir, t_min, t_max)) => batch.push(dir, t_min, t_max),
             None => batch.push_none(),
         }
+    }
+
+    /// [`Self::push_ray`] for each of `dirs` in order, preparing four rays at a time (the
+    /// divisions of four rays in one vector instruction): the same rays bit for bit. Returns the
+    /// index of the first.
+    pub fn push_rays(&self, batch: &mut RayBatch, dirs: &[Vec3]) -> usize {
+        let first = batch.len();
+        let m = self.world_from_camera;
+        let columns = [m.x_axis, m.y_axis, m.z_axis].map(|c| c.to_array().map(f32x4::splat));
+        let (near, far) = (f32x4::splat(self.near_mm), f32x4::splat(self.far_mm));
+        // The batch's eye, as `RayBatch::push` checks it.
+        let origin_ok = batch.origin().is_finite();
+        let mut quads = dirs.chunks_exact(4);
+        for quad in &mut quads {
+            let d: [f32x4; 3] =
+                std::array::from_fn(|a| f32x4::from_array(std::array::from_fn(|l| quad[l][a])));
+            // `Mat3 * Vec3` as glam evaluates it: x column, then y, then z.
+            let dir: [f32x4; 3] = std::array::from_fn(|a| {
+                columns[0][a] * d[0] + columns[1][a] * d[1] + columns[2][a] * d[2]
+            });
+            let inv_z = f32x4::ONE / d[2];
+            let (t_min, t_max) = ((near * inv_z).to_array(), (far * inv_z).to_array());
+            // What `usable` and `PreparedRay::accepts` ask of each lane; the others go one by one.
+            let zero = f32x4::ZERO;
+            let finite = dir[0].is_finite() & dir[1].is_finite() & dir[2].is_finite();
+            let not_zero = dir[0].simd_ne(zero) | dir[1].simd_ne(zero) | dir[2].simd_ne(zero);
+            let ready = (d[2].simd_gt(zero) & finite & not_zero).to_bitmask();
+            let (shears, inv) = LaneShear::new4(dir);
+            let inv = inv.map(|x| x.to_array());
+            for (l, (&d, shear)) in quad.iter().zip(shears).enumerate() {
+                if origin_ok && ready >> l & 1 != 0 {
+                    let inv_dir = [inv[0][l], inv[1][l], inv[2][l]];
+                    batch.push_prepared(inv_dir, t_min[l], t_max[l], shear);
+                } else {
+                    self.push_ray(batch, d);
+                }
+            }
+        }
+        for &d in quads.remainder() {
+            self.push_ray(batch, d);
+        }
+        first
     }
 
     /// [`Self::cast`] through `cut`, the tree's cut around this eye

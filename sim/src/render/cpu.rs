@@ -385,9 +385,7 @@ impl DepthRenderer {
         // nodes (see `PACKET_MIN_WIDTH`), but the walk's node tests need no per-ray branching.
         BATCH.with_borrow_mut(|batch| {
             batch.reset(eye.origin_mm);
-            for d in dirs {
-                eye.push_ray(batch, *d);
-            }
+            eye.push_rays(batch, dirs);
             scene.bvh.intersect_batch(batch);
             match branch_ids {
                 Some(ids) => {
