@@ -60,6 +60,9 @@ struct Pending {
     start: u32,
     len: u32,
     group_end: u32,
+    /// Leaves and lone walks the walk had done when the box was pushed: while it has done no
+    /// more, no ray's best hit has moved, so the list needs no filtering.
+    stamp: u64,
 }
 
 /// What a node test reads of a ray and what a hit updates, in one 32-byte record (two a cache
@@ -198,27 +201,34 @@ impl Bvh {
         // The cut is nearest first; expanded last to first, its first box ends on top.
         let mut top = all;
         for node in cut_nodes.iter().rev() {
-            top = expand(batch, node, 0, all, top, o, false);
+            top = expand(batch, node, 0, all, top, o, false, 0);
         }
         let widen = 1.0 + 2.0 * GAMMA3;
         // The cut is usable, so the tree fits the small stack.
         let mut walk_stack = [WalkPending::ZERO; SMALL_STACK];
+        // Leaves and lone walks done: only they move a ray's best hit.
+        let mut stamp = 0u64;
         while let Some(item) = batch.stack.pop() {
             // Lists above this item's group belong to boxes already done.
             let top = item.group_end as usize;
-            // Keep the rays that may still reach the box before their best hit (widened as the
-            // far ends are, so rounding never drops the box of the closest hit).
-            let (start, mut len) = (item.start as usize, 0usize);
-            for k in start..start + item.len as usize {
-                let e = batch.arena[k];
-                let best = batch.rays[e.ray as usize].best.t;
-                batch.arena[start + len] = e;
-                len += usize::from(e.t_enter <= best.max(best * widen));
-            }
-            if len == 0 {
-                continue;
+            let (start, mut len) = (item.start as usize, item.len as usize);
+            if item.stamp != stamp {
+                // Keep the rays that may still reach the box before their best hit (widened as
+                // the far ends are, so rounding never drops the box of the closest hit). A list
+                // is written with those rays only, so this has work only after hits moved.
+                len = 0;
+                for k in start..start + item.len as usize {
+                    let e = batch.arena[k];
+                    let best = batch.rays[e.ray as usize].best.t;
+                    batch.arena[start + len] = e;
+                    len += usize::from(e.t_enter <= best.max(best * widen));
+                }
+                if len == 0 {
+                    continue;
+                }
             }
             if item.count > 0 {
+                stamp += 1;
                 let first = item.child as usize;
                 let blocks = &self.wide.blocks[first..first + blocks_of(item.count)];
                 for (j, block) in blocks.iter().enumerate() {
@@ -240,6 +250,7 @@ impl Bvh {
                     }
                 }
             } else if len <= ALONE_MAX {
+                stamp += 1;
                 for k in start..start + len {
                     let r = batch.arena[k].ray as usize;
                     let (Some(shear), state) = (&batch.shear[r], &mut batch.rays[r]) else {
@@ -259,7 +270,7 @@ impl Bvh {
                 }
             } else {
                 let node = &self.wide.nodes[item.child as usize];
-                expand(batch, node, start, len, top, o, true);
+                expand(batch, node, start, len, top, o, true, stamp);
             }
         }
     }
@@ -276,6 +287,7 @@ fn expand(
     top: usize,
     origin: [f32; 3],
     sorted: bool,
+    stamp: u64,
 ) -> usize {
     let group_end = top + WIDTH * len;
     if batch.arena.len() < group_end {
@@ -324,6 +336,7 @@ fn expand(
                 start: (top + lane * len) as u32,
                 len: count[lane] as u32,
                 group_end: group_end as u32,
+                stamp,
             });
         }
     }
