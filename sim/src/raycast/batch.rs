@@ -85,6 +85,8 @@ pub struct RayBatch {
     /// The boxes' ray lists, stacked as the walk goes down.
     arena: Vec<Entry>,
     stack: Vec<Pending>,
+    /// Leaves and lone walks the current walk has done: only they move a ray's best hit.
+    stamp: u64,
 }
 
 impl RayBatch {
@@ -198,21 +200,20 @@ impl Bvh {
         }
         let all = batch.arena.len();
         batch.stack.clear();
+        batch.stamp = 0;
         // The cut is nearest first; expanded last to first, its first box ends on top.
         let mut top = all;
         for node in cut_nodes.iter().rev() {
-            top = expand(batch, node, 0, all, top, o, false, 0);
+            top = expand(batch, node, 0, all, top, o, false);
         }
         let widen = 1.0 + 2.0 * GAMMA3;
         // The cut is usable, so the tree fits the small stack.
         let mut walk_stack = [WalkPending::ZERO; SMALL_STACK];
-        // Leaves and lone walks done: only they move a ray's best hit.
-        let mut stamp = 0u64;
         while let Some(item) = batch.stack.pop() {
             // Lists above this item's group belong to boxes already done.
             let top = item.group_end as usize;
             let (start, mut len) = (item.start as usize, item.len as usize);
-            if item.stamp != stamp {
+            if item.stamp != batch.stamp {
                 // Keep the rays that may still reach the box before their best hit (widened as
                 // the far ends are, so rounding never drops the box of the closest hit). A list
                 // is written with those rays only, so this has work only after hits moved.
@@ -228,7 +229,7 @@ impl Bvh {
                 }
             }
             if item.count > 0 {
-                stamp += 1;
+                batch.stamp += 1;
                 let first = item.child as usize;
                 let blocks = &self.wide.blocks[first..first + blocks_of(item.count)];
                 for (j, block) in blocks.iter().enumerate() {
@@ -250,7 +251,7 @@ impl Bvh {
                     }
                 }
             } else if len <= ALONE_MAX {
-                stamp += 1;
+                batch.stamp += 1;
                 for k in start..start + len {
                     let r = batch.arena[k].ray as usize;
                     let (Some(shear), state) = (&batch.shear[r], &mut batch.rays[r]) else {
@@ -270,7 +271,7 @@ impl Bvh {
                 }
             } else {
                 let node = &self.wide.nodes[item.child as usize];
-                expand(batch, node, start, len, top, o, true, stamp);
+                expand(batch, node, start, len, top, o, true);
             }
         }
     }
@@ -287,7 +288,6 @@ fn expand(
     top: usize,
     origin: [f32; 3],
     sorted: bool,
-    stamp: u64,
 ) -> usize {
     let group_end = top + WIDTH * len;
     if batch.arena.len() < group_end {
@@ -336,7 +336,7 @@ fn expand(
                 start: (top + lane * len) as u32,
                 len: count[lane] as u32,
                 group_end: group_end as u32,
-                stamp,
+                stamp: batch.stamp,
             });
         }
     }
