@@ -4,7 +4,9 @@
 //!   the 2-core dev machine, i.e. ≤ 3.33 ms);
 //! - `cpu_all_256`: every channel at 256×256;
 //! - `fast_path_32`: the tracker's [`DepthRenderer`] at 32×32 with branch ids, one core (target
-//!   ≤ 0.15 ms per call);
+//!   ≤ 0.15 ms per call), each call at the next of the eight poses (a cold cache every call);
+//! - `fast_path_32_search`: the same renderer through the poses of eight frames' Powell searches
+//!   (60 evaluations each around the eight poses), as the tracker calls it;
 //! - `build/bvh_build`: [`Bvh::new`] over the scene's mesh (every airway load, simulated world
 //!   and tracker map pays it).
 //!
@@ -37,6 +39,7 @@ use bronchosim::render::{
 };
 use criterion::{Criterion, criterion_group, criterion_main};
 use glam::Vec3;
+use rand::Rng;
 
 fn scene() -> (Scene, AirwayTree) {
     let tree = grow(&TreeParams::adult(), 1).expect("the adult preset grows");
@@ -62,6 +65,31 @@ fn poses(tree: &AirwayTree) -> Vec<Pose> {
             let eye = top.lerp(carina, f);
             let tilt = Vec3::new(0.1 * (f * 9.0).cos(), 0.08 * (f * 7.0).sin(), 0.0);
             Pose::looking(eye, (carina - top).normalize() + tilt, Vec3::Y).expect("valid pose")
+        })
+        .collect()
+}
+
+/// The poses one tracked frame's Powell search evaluates around `base`, as the tracker calls the
+/// fast path: 60 of them (its default `max_evaluations`), each `base` moved along one of its six
+/// coordinates in turn (camera-frame x, y, z by up to ±2 mm, then turns about those axes by up to
+/// ±2°), by steps from a fixed stream. Consecutive calls of a search see nearly the same walls,
+/// so their nodes stay in cache; `fast_path_32` instead jumps between eight poses ≈ 9 mm apart,
+/// a new search's worth of cache misses every call.
+fn search_poses(base: &Pose, frame: u64) -> Vec<Pose> {
+    let mut rng = bronchosim::seed::stream(1, "bench.render.search", frame);
+    (0..60)
+        .map(|i| {
+            let step = rng.random_range(-2.0f32..2.0);
+            let axis = [Vec3::X, Vec3::Y, Vec3::Z][i % 3];
+            let local = if i % 6 < 3 {
+                Pose::new(glam::Quat::IDENTITY, axis * step)
+            } else {
+                Pose::new(
+                    glam::Quat::from_axis_angle(axis, step.to_radians()),
+                    Vec3::ZERO,
+                )
+            };
+            base.compose(&local)
         })
         .collect()
 }
@@ -250,6 +278,21 @@ fn bench_render(c: &mut Criterion) {
         })
     });
 
+    // Eight frames of a tracker's searches, one after the other, each call the next pose.
+    let searches: Vec<Pose> = (0u64..)
+        .zip(&poses)
+        .flat_map(|(frame, base)| search_poses(base, frame))
+        .collect();
+    let mut j = 0usize;
+    c.bench_function("fast_path_32_search", |b| {
+        b.iter(|| {
+            j = (j + 1) % searches.len();
+            fast.render(&scene, &searches[j], &mut depth, Some(&mut ids))
+                .expect("buffer sizes match");
+            black_box((&depth, &ids));
+        })
+    });
+
     cpu_time_per_call("cpu_depth_256", 100, process_cpu_s, || {
         k = (k + 1) % poses.len();
         renderer.render_into(&scene, &poses[k], Channels::DEPTH, &mut frame);
@@ -258,6 +301,12 @@ fn bench_render(c: &mut Criterion) {
     cpu_time_per_call("fast_path_32", 3_000, thread_cpu_s, || {
         k = (k + 1) % poses.len();
         fast.render(&scene, &poses[k], &mut depth, Some(&mut ids))
+            .expect("buffer sizes match");
+        black_box((&depth, &ids));
+    });
+    cpu_time_per_call("fast_path_32_search", 3_000, thread_cpu_s, || {
+        j = (j + 1) % searches.len();
+        fast.render(&scene, &searches[j], &mut depth, Some(&mut ids))
             .expect("buffer sizes match");
         black_box((&depth, &ids));
     });
