@@ -241,7 +241,7 @@ impl Bvh {
                         let (Some(shear), state) = (&batch.shear[r], &mut batch.rays[r]) else {
                             continue;
                         };
-                        shear.offer4(
+                        shear.offer(
                             &corners,
                             &block.triangle,
                             valid,

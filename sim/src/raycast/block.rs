@@ -1,30 +1,31 @@
-//! A leaf's triangles four to a block, structure of arrays, and the watertight test of one ray
-//! against a whole block in `f32x4` lanes.
+//! A leaf's triangles eight to a block, structure of arrays, and the watertight test of one ray
+//! against a whole block in `f32x8` lanes.
 //!
 //! The CPU traversals of the wide tree spend about a fifth of a small frame in the triangle test
 //! (`docs/benchmarks.md`, session 23). The scalar form ([`super::triangle::RayShear`]) writes the
 //! ray's axis permutation as three row vectors so that a corner needs no data-dependent index:
-//! nine dot products a triangle. Here the corners of four triangles sit in lanes, so the
+//! nine dot products a triangle. Here the corners of eight triangles sit in lanes, so the
 //! permutation picks whole vectors (`corner[kx]`) and the shear is the paper's
-//! `A[kx] − Sx·A[kz]`: the same products and sums, and so the same hits, for four triangles at
-//! the cost of about one.
+//! `A[kx] − Sx·A[kz]`: the same products and sums, and so the same hits, for eight triangles at
+//! the cost of about one (two with 128-bit vectors only).
 //!
 //! Each leaf of the wide tree starts a new block (its triangles never share a block with
-//! another leaf's), so a leaf of up to four triangles is one test; lanes past the leaf's end
+//! another leaf's), so a leaf of up to eight triangles (all of them: `MAX_LEAF`) is one test; lanes past the leaf's end
 //! repeat its first triangle and are masked out.
 
 use glam::Vec3;
-use wide::f32x4;
+use wide::{f32x4, f32x8};
 
 use super::BvhTriangle;
 use super::triangle::permutation;
 use super::wide_traverse::BestHit;
 
 /// Triangles a block holds.
-pub(crate) const LANES: usize = 4;
+pub(crate) const LANES: usize = 8;
 
-/// Up to four consecutive triangles of one leaf, corners as structure of arrays (160 bytes).
-#[repr(C, align(16))]
+/// Up to eight consecutive triangles of one leaf, corners as structure of arrays (320 bytes,
+/// five cache lines).
+#[repr(C, align(64))]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) struct TriBlock {
     /// `corner[k][axis][lane]`: corner `k` of the lane's triangle, world millimetres.
@@ -33,11 +34,14 @@ pub(crate) struct TriBlock {
     pub triangle: [u32; LANES],
 }
 
+/// The lanes of a block: one triangle each.
+pub(crate) type Lanes = f32x8;
+
 /// A block's corners relative to a ray origin: `[corner][axis]`, a lane per triangle.
-pub(crate) type Corners4 = [[f32x4; 3]; 3];
+pub(crate) type Corners = [[Lanes; 3]; 3];
 
 impl TriBlock {
-    /// The block of `tris` (one to four triangles of one leaf, in order); the lanes past them
+    /// The block of `tris` (one to eight triangles of one leaf, in order); the lanes past them
     /// repeat the first triangle, so they hold finite corners and never need the slow path.
     pub fn new(tris: &[BvhTriangle]) -> TriBlock {
         debug_assert!(!tris.is_empty() && tris.len() <= LANES);
@@ -67,9 +71,9 @@ impl TriBlock {
     /// The corners relative to `origin`, rounded as the single-triangle test rounds `corner −
     /// origin`; shared by every ray from that origin.
     #[inline(always)]
-    pub fn relative_to(&self, origin: [f32; 3]) -> Corners4 {
+    pub fn relative_to(&self, origin: [f32; 3]) -> Corners {
         std::array::from_fn(|k| {
-            std::array::from_fn(|a| f32x4::from_array(self.corner[k][a]) - f32x4::splat(origin[a]))
+            std::array::from_fn(|a| Lanes::from_array(self.corner[k][a]) - Lanes::splat(origin[a]))
         })
     }
 }
@@ -111,15 +115,15 @@ pub(crate) struct LaneShear {
 
 /// Which lanes of a block a ray hits within its range, and where (garbage in the other lanes).
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct Hits4 {
+pub(crate) struct Hits {
     /// Bit `lane` set for a hit.
     pub mask: u32,
     /// Ray parameters.
-    pub t: f32x4,
+    pub t: Lanes,
     /// Barycentric weights of the second corners.
-    pub u: f32x4,
+    pub u: Lanes,
     /// Barycentric weights of the third corners.
-    pub v: f32x4,
+    pub v: Lanes,
 }
 
 impl LaneShear {
@@ -151,7 +155,7 @@ impl LaneShear {
     /// zero), with their inverse `1 / dir` (which holds `Sz`): lane for lane what [`Self::new`]
     /// and `Vec3::recip` compute, bit for bit, with one vector division where they take four.
     #[inline(always)]
-    pub fn new4(dir: [f32x4; 3]) -> ([LaneShear; LANES], [f32x4; 3]) {
+    pub fn new4(dir: [f32x4; 3]) -> ([LaneShear; 4], [f32x4; 3]) {
         let inv = dir.map(|x| f32x4::ONE / x);
         let a = dir.map(f32x4::abs);
         // kz: the dimension where the direction is largest (the first on ties), as `permutation`.
@@ -193,18 +197,18 @@ impl LaneShear {
     /// arithmetic of [`super::triangle::RayShear::intersect`], so the same hits with the same
     /// `t`, `u` and `v` (a zero may differ in sign where an edge function is exactly zero).
     #[inline(always)]
-    pub fn hits4(&self, c: &Corners4, valid: u32, t_min: f32, t_max: f32) -> Hits4 {
+    pub fn hits(&self, c: &Corners, valid: u32, t_min: f32, t_max: f32) -> Hits {
         let [kx, ky, kz] = self.k.map(|k| k as usize);
-        let [sx, sy, sz] = self.s.map(f32x4::splat);
+        let [sx, sy, sz] = self.s.map(Lanes::splat);
         // The row form's zero entries add exact zeros, so these are its coordinates.
-        let shear = |p: &[f32x4; 3]| (p[kx] - sx * p[kz], p[ky] - sy * p[kz], sz * p[kz]);
+        let shear = |p: &[Lanes; 3]| (p[kx] - sx * p[kz], p[ky] - sy * p[kz], sz * p[kz]);
         let (ax, ay, az) = shear(&c[0]);
         let (bx, by, bz) = shear(&c[1]);
         let (cx, cy, cz) = shear(&c[2]);
         let mut e_u = cx * by - cy * bx;
         let mut e_v = ax * cy - ay * cx;
         let mut e_w = bx * ay - by * ax;
-        let zero = f32x4::ZERO;
+        let zero = Lanes::ZERO;
         let on_edge = (e_u.simd_eq(zero) | e_v.simd_eq(zero) | e_w.simd_eq(zero)).to_bitmask();
         if on_edge & valid != 0 {
             [e_u, e_v, e_w] =
@@ -214,16 +218,16 @@ impl LaneShear {
         let positive = e_u.simd_gt(zero) | e_v.simd_gt(zero) | e_w.simd_gt(zero);
         let det = e_u + e_v + e_w;
         let t_scaled = e_u * az + e_v * bz + e_w * cz;
-        let lo = f32x4::splat(t_min) * det;
-        let hi = f32x4::splat(t_max) * det;
+        let lo = Lanes::splat(t_min) * det;
+        let hi = Lanes::splat(t_max) * det;
         // Compare t·det against the range without dividing (sign-aware, as the scalar test).
         let out_of_range = det.simd_gt(zero).select(
             t_scaled.simd_le(lo) | t_scaled.simd_gt(hi),
             t_scaled.simd_ge(lo) | t_scaled.simd_lt(hi),
         );
         let miss = (negative & positive) | det.simd_eq(zero) | out_of_range;
-        let inv_det = f32x4::ONE / det;
-        Hits4 {
+        let inv_det = Lanes::ONE / det;
+        Hits {
             mask: !miss.to_bitmask() & valid,
             t: t_scaled * inv_det,
             u: e_v * inv_det,
@@ -235,15 +239,15 @@ impl LaneShear {
     /// relative to the origin, source triangles `triangle`) with `t_min < t ≤ best.t`, by the
     /// closest-hit tie rule.
     #[inline(always)]
-    pub(super) fn offer4(
+    pub(super) fn offer(
         &self,
-        c: &Corners4,
+        c: &Corners,
         triangle: &[u32; LANES],
         valid: u32,
         t_min: f32,
         best: &mut BestHit,
     ) {
-        let hits = self.hits4(c, valid, t_min, best.t);
+        let hits = self.hits(c, valid, t_min, best.t);
         let mut mask = hits.mask;
         if mask != 0 {
             let (t, u, v) = (hits.t.to_array(), hits.u.to_array(), hits.v.to_array());
@@ -260,7 +264,7 @@ impl LaneShear {
 /// (`[ax, ay, bx, by, cx, cy]`), as the scalar test redoes them where one is exactly zero.
 #[cold]
 #[inline(never)]
-fn edges_in_f64(lanes: u32, sheared: [f32x4; 6], e: [f32x4; 3]) -> [f32x4; 3] {
+fn edges_in_f64(lanes: u32, sheared: [Lanes; 6], e: [Lanes; 3]) -> [Lanes; 3] {
     let [ax, ay, bx, by, cx, cy] = sheared.map(|x| x.to_array().map(f64::from));
     let mut e = e.map(|x| x.to_array());
     let mut m = lanes;
@@ -271,7 +275,7 @@ fn edges_in_f64(lanes: u32, sheared: [f32x4; 6], e: [f32x4; 3]) -> [f32x4; 3] {
         e[1][l] = (ax[l] * cy[l] - ay[l] * cx[l]) as f32;
         e[2][l] = (bx[l] * ay[l] - by[l] * ax[l]) as f32;
     }
-    e.map(f32x4::from_array)
+    e.map(Lanes::from_array)
 }
 
 #[cfg(test)]
@@ -290,7 +294,7 @@ mod tests {
         }
     }
 
-    /// Tests `tris` (one to four) as a block and one by one with the scalar test: the same
+    /// Tests `tris` (one to eight) as a block and one by one with the scalar test: the same
     /// lanes hit, with the same `t` bit for bit and the same `u`, `v` (zeros of either sign
     /// compare equal). Returns the hits.
     fn check(origin: Vec3, dir: Vec3, tris: &[[Vec3; 3]], t_min: f32, t_max: f32) -> usize {
@@ -298,7 +302,7 @@ mod tests {
         let block = TriBlock::new(&block_tris);
         let valid = lane_mask(tris.len() as u32, 0);
         let hits =
-            LaneShear::new(dir).hits4(&block.relative_to(origin.to_array()), valid, t_min, t_max);
+            LaneShear::new(dir).hits(&block.relative_to(origin.to_array()), valid, t_min, t_max);
         let ray = WatertightRay::new(origin, dir);
         let (t, u, v) = (hits.t.to_array(), hits.u.to_array(), hits.v.to_array());
         for (lane, &[a, b, c]) in tris.iter().enumerate() {
@@ -319,10 +323,10 @@ mod tests {
     }
 
     /// The block test decides every lane as the scalar watertight test does: on random rays and
-    /// triangles in blocks of one to four, both windings, degenerate triangles, hits at the
+    /// triangles in blocks of one to eight, both windings, degenerate triangles, hits at the
     /// range's ends, shared edges and vertices (the f64 redo), and axis-aligned rays.
     #[test]
-    fn four_lanes_equal_the_scalar_test() {
+    fn block_lanes_equal_the_scalar_test() {
         let mut state = 0x9e37_79b9_u32;
         let mut next = move || {
             // xorshift32: enough spread for geometry, no dependency on the seeding scheme.
@@ -342,6 +346,7 @@ mod tests {
             let mut corner = || centre + Vec3::new(next(), next(), next()) * 0.8;
             let tri = [corner(), corner(), corner()];
             let other = [corner(), corner(), corner()];
+            let third = [corner(), corner(), corner()];
             let t_min = if i % 3 == 0 { 2.0 * next().abs() } else { 0.0 };
             let t_max = if i % 5 == 0 { 3.0 * next().abs() } else { 1e4 };
             let set = [
@@ -349,8 +354,12 @@ mod tests {
                 [tri[0], tri[2], tri[1]],
                 [tri[0], tri[1], (tri[0] + tri[1]) * 0.5],
                 other,
+                [other[1], other[0], other[2]],
+                third,
+                [tri[0], other[1], third[2]],
+                [third[2], third[1], third[0]],
             ];
-            hits += check(origin, dir, &set[..1 + i % 4], t_min, t_max);
+            hits += check(origin, dir, &set[..1 + i % LANES], t_min, t_max);
         }
         assert!(hits > 5_000, "{hits} hits: the random cases must hit often");
         // Through a shared edge and a shared vertex (edge functions exactly zero), at the range's
@@ -396,19 +405,19 @@ mod tests {
     #[test]
     fn leaves_split_into_blocks_in_order() {
         assert_eq!(
-            (blocks_of(1), blocks_of(4), blocks_of(5), blocks_of(8)),
+            (blocks_of(1), blocks_of(8), blocks_of(9), blocks_of(16)),
             (1, 1, 2, 2)
         );
         assert_eq!(
             [
                 lane_mask(3, 0),
-                lane_mask(4, 0),
-                lane_mask(6, 0),
-                lane_mask(6, 1)
+                lane_mask(8, 0),
+                lane_mask(10, 0),
+                lane_mask(10, 1)
             ],
-            [0b111, 0b1111, 0b1111, 0b11]
+            [0b111, 0xff, 0xff, 0b11]
         );
-        let tris: Vec<BvhTriangle> = (0..6)
+        let tris: Vec<BvhTriangle> = (0..10)
             .map(|i| {
                 let x = i as f32;
                 triangle(
@@ -431,6 +440,6 @@ mod tests {
             assert_eq!(block.triangle[i % LANES], t.triangle);
         }
         // The padding repeats the leaf's block's first triangle.
-        assert_eq!(blocks[2].triangle, [14, 15, 14, 14]);
+        assert_eq!(blocks[2].triangle, [18, 19, 18, 18, 18, 18, 18, 18]);
     }
 }

@@ -84,17 +84,17 @@ const MEDIAN_DEPTH: u32 = 60;
 const BINS: usize = 16;
 /// Leaves never hold more triangles than this (the SAH decides below it).
 const MAX_LEAF: u32 = 8;
-/// SAH cost of one node traversal relative to one test of a four-triangle block (the CPU
-/// traversals test a leaf's triangles four at a time, each leaf starting a block, so a leaf of
-/// `n` triangles costs [`leaf_tests`]`(n)`). Session 23, the tracker's 32×32 fast path, ms a call
-/// (`fast_path_32`, one thread; the knob read from a variable in a scratch build): 0.185 at 3,
-/// 0.186 at 1 and at 6; the session-22 model (cost 2 against single triangles) 0.199 with the
-/// blocks, 0.191 at 4. Hits do not depend on the tree.
+/// SAH cost of one node traversal relative to one test of an eight-triangle block (the CPU
+/// traversals test a leaf's triangles eight at a time, each leaf starting a block, so a leaf of
+/// `n` triangles costs [`leaf_tests`]`(n)`). With every leaf of up to `MAX_LEAF` = 8 one block,
+/// the tree hardly depends on it: session 23, the tracker's 32×32 fast path, ms a call
+/// (`fast_path_32`, one thread; the knob read from a variable in a scratch build): 0.139–0.140
+/// at 1.5, 2, 3, 4 and 6 (106,803 nodes at 3). Hits do not depend on the tree.
 const TRAVERSAL_COST: f32 = 3.0;
 
 /// The SAH's cost of testing `count` triangles: the blocks they fill.
 fn leaf_tests(count: u32) -> f32 {
-    count.div_ceil(4) as f32
+    (count as usize).div_ceil(super::block::LANES) as f32
 }
 
 #[derive(Clone, Copy)]

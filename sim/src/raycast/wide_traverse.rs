@@ -231,7 +231,7 @@ impl Bvh {
                 let blocks = &self.wide.blocks[first..first + blocks_of(count)];
                 for (j, block) in blocks.iter().enumerate() {
                     let corners = block.relative_to(origin);
-                    shear.offer4(&corners, &block.triangle, lane_mask(count, j), t_min, best);
+                    shear.offer(&corners, &block.triangle, lane_mask(count, j), t_min, best);
                 }
             } else {
                 let node: &WideNode = &nodes[child as usize];
