@@ -10,8 +10,8 @@
 //! the cost of about one (two with 128-bit vectors only).
 //!
 //! Each leaf of the wide tree starts a new block (its triangles never share a block with
-//! another leaf's), so a leaf of up to eight triangles (all of them: `MAX_LEAF`) is one test; lanes past the leaf's end
-//! repeat its first triangle and are masked out.
+//! another leaf's), so a leaf of up to eight triangles (every leaf: `MAX_LEAF` is 8) is one test;
+//! lanes past the leaf's end repeat its first triangle and are masked out.
 
 use glam::Vec3;
 use wide::{f32x4, f32x8};
