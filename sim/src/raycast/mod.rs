@@ -113,7 +113,7 @@ struct PreparedRay {
     origin: Vec3,
     inv_dir: Vec3,
     tri: WatertightRay,
-    /// The same shear for the wide tree's four-triangle blocks.
+    /// The same shear for the wide tree's eight-triangle blocks.
     lanes: LaneShear,
 }
 

@@ -24,8 +24,8 @@ pub(crate) const WIDE_STACK: usize = (WIDTH - 1) * MAX_DEPTH as usize + 1;
 ///
 /// Slot `i` is a child box `lo[axis][i] ..= hi[axis][i]` and either an internal node
 /// (`count[i] == 0`, `child[i]` indexes [`WideBvh::nodes`]) or a leaf (`count[i] > 0`
-/// triangles in the [`blocks_of`]`(count[i])` blocks of [`WideBvh::blocks`] from `child[i]`). Unused slots have an
-/// inverted box (`lo = +∞`, `hi = −∞`), which [`entered`] masks out.
+/// triangles in the [`blocks_of`]`(count[i])` blocks of [`WideBvh::blocks`] from `child[i]`).
+/// Unused slots have an inverted box (`lo = +∞`, `hi = −∞`), which [`entered`] masks out.
 #[repr(C, align(64))]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) struct WideNode {
@@ -53,7 +53,7 @@ impl WideNode {
 pub(crate) struct WideBvh {
     /// Nodes; node 0 is the root.
     pub nodes: Vec<WideNode>,
-    /// The leaves' triangles, four to a block, each leaf starting a block (in the order the
+    /// The leaves' triangles, eight to a block, each leaf starting a block (in the order the
     /// depth-first collapse meets the leaves).
     pub blocks: Vec<TriBlock>,
     /// Wide nodes on the longest root-to-leaf path (1 for a lone root).
