@@ -21,13 +21,6 @@ use crate::raycast::{Hit, PACKET_SIZE, PrimaryGrid, PrimaryView, RayBatch};
 const TILE: usize = 4;
 const _: () = assert!(TILE * TILE == PACKET_SIZE);
 
-/// Narrowest image that [`DepthRenderer`] casts in packets; narrower ones walk the wide tree
-/// with lists of rays. Single rays on the wide tree (what the lists replaced) measured faster
-/// than packets there. CPU ms per frame on one thread, trachea poses,
-/// `RENDER_AB=<side>` in `sim/benches/render.rs`, single rays against packets: 16×16 0.32 / 0.49,
-/// 32×32 1.17 / 1.53, 64×64 4.63 / 4.16, 128×128 16.8 / 11.6, 256×256 63 / 35.
-const PACKET_MIN_WIDTH: usize = 48;
-
 /// Smallest frame (in pixels) that [`CpuRenderer`] renders by rasterised primary visibility
 /// (`Bvh::primary_hits`); smaller ones cast packets. CPU ms per frame on one thread, trachea poses,
 /// `RENDER_AB=<side>` in `sim/benches/render.rs`, packets against rasterised: 64×64 3.13 / 3.29,
@@ -319,8 +312,9 @@ thread_local! {
 
 /// The tracker's fast path: depth (and optionally branch ids) for one pose into caller-owned
 /// buffers, single-threaded and allocation-free (the tracker parallelises over candidate poses
-/// itself; each thread's ray batch grows once, on its first call). Same rays, clipping and conventions as [`CpuRenderer`], so its depth equals the CPU
-/// renderer's bit for bit at the same camera.
+/// itself; each thread's ray batch grows once, on its first call). Same rays, clipping and
+/// conventions as [`CpuRenderer`], so its depth equals the CPU renderer's bit for bit at the
+/// same camera.
 #[derive(Clone, Debug)]
 pub struct DepthRenderer {
     camera: Camera,
@@ -375,14 +369,11 @@ impl DepthRenderer {
         }
         let eye = eye_at(&self.camera, pose);
         let dirs = &self.rays.dirs_camera;
-        let w = self.camera.width as usize;
-        if w >= PACKET_MIN_WIDTH {
-            self.render_packets(scene, &eye, depth_mm, branch_ids);
-            return Ok(());
-        }
-        // Small grids walk the tree once with every ray of the frame (`Bvh::intersect_batch`):
-        // neighbouring rays are ≈ 4–8° apart at 16×16 and 32×32, too far for a packet to share
-        // nodes (see `PACKET_MIN_WIDTH`), but the walk's node tests need no per-ray branching.
+        // The tree is walked once with every ray of the frame (`Bvh::intersect_batch`). At 16×16
+        // and 32×32 neighbouring rays are too far apart for a packet to share nodes; from 48×48 to
+        // 256×256 the walk measured 2.8–4.4 times faster than 4×4 packets on one thread (0.27
+        // against 1.2 ms at 48, 7.0 against 19.4 ms at 256; `docs/benchmarks.md`, session 23).
+        // Its lists took about 250 bytes a ray on the adult airway (16 MB a thread at 256×256).
         BATCH.with_borrow_mut(|batch| {
             batch.reset(eye.origin_mm);
             eye.push_rays(batch, dirs);
@@ -415,47 +406,5 @@ impl DepthRenderer {
             }
         });
         Ok(())
-    }
-
-    /// [`Self::render`] in `TILE`×`TILE` packets, for grids wide enough that neighbouring rays
-    /// share BVH nodes.
-    fn render_packets(
-        &self,
-        scene: &Scene,
-        eye: &PrimaryView,
-        depth_mm: &mut [f32],
-        branch_ids: Option<&mut [u16]>,
-    ) {
-        let w = self.camera.width as usize;
-        let dirs = &self.rays.dirs_camera;
-        match branch_ids {
-            Some(ids) => {
-                for ((depth_block, id_block), dir_block) in depth_mm
-                    .chunks_mut(w * TILE)
-                    .zip(ids.chunks_mut(w * TILE))
-                    .zip(dirs.chunks(w * TILE))
-                {
-                    cast_block(eye, scene, dir_block, w, |i, r| match r {
-                        Some(hit) => {
-                            depth_block[i] = hit.t_mm * dir_block[i].z;
-                            id_block[i] = hit_branch(scene, &hit);
-                        }
-                        None => {
-                            depth_block[i] = 0.0;
-                            id_block[i] = Frame::NO_BRANCH;
-                        }
-                    });
-                }
-            }
-            None => {
-                for (depth_block, dir_block) in
-                    depth_mm.chunks_mut(w * TILE).zip(dirs.chunks(w * TILE))
-                {
-                    cast_block(eye, scene, dir_block, w, |i, r| {
-                        depth_block[i] = r.map_or(0.0, |h| h.t_mm * dir_block[i].z);
-                    });
-                }
-            }
-        }
     }
 }

@@ -310,7 +310,7 @@ fn fast_path_matches_the_full_renderer() {
         .expect("sizes match");
     assert_eq!(depth_only, depth);
     assert_eq!(full.render(&scene, &pose, Channels::DEPTH).depth_mm, depth);
-    // Grids wide enough for packets agree too.
+    // A wider grid (the full renderer rasterises it; the fast path walks it in lists) agrees too.
     let wide_camera = Camera::default_bronchoscope()
         .scaled(128, 128)
         .expect("valid");
