@@ -177,9 +177,9 @@ impl Bvh {
     /// [`Bvh::intersect_range`] bit for bit, in one walk of the tree from the eye's cut.
     pub fn intersect_batch(&self, batch: &mut RayBatch) {
         let cut = self.eye_cut(batch.origin);
+        let o = batch.origin.to_array();
         let Some(cut_nodes) = cut.packed().filter(|_| batch.len() <= MAX_BATCH) else {
             // An eye the cut cannot serve (or too many rays): one ray at a time from the root.
-            let o = batch.origin.to_array();
             for (state, shear) in batch.rays.iter_mut().zip(&batch.shear) {
                 if let Some(shear) = shear {
                     self.walk_from_root(o, state.inv_dir, shear, state.t_min, &mut state.best);
@@ -187,7 +187,6 @@ impl Bvh {
             }
             return;
         };
-        let o = batch.origin.to_array();
         // The first list: every ray that can hit.
         batch.arena.clear();
         for (r, shear) in batch.shear.iter().enumerate() {
@@ -364,14 +363,7 @@ mod tests {
     /// the last four, and a non-finite eye.
     #[test]
     fn rays_prepared_four_at_a_time_equal_one_at_a_time() {
-        let mut state = 0x1234_5679_u32;
-        let mut next = move || {
-            // xorshift32: enough spread for directions, no dependency on the seeding scheme.
-            state ^= state << 13;
-            state ^= state >> 17;
-            state ^= state << 5;
-            (state as f32 / u32::MAX as f32) * 2.0 - 1.0
-        };
+        let mut next = crate::raycast::xorshift_unit(0x1234_5679);
         let mut dirs: Vec<Vec3> = (0..997)
             .map(|_| Vec3::new(next(), next(), next().abs() + 0.05).normalize())
             .collect();

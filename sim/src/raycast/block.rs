@@ -254,7 +254,7 @@ impl LaneShear {
             while mask != 0 {
                 let lane = mask.trailing_zeros() as usize;
                 mask &= mask - 1;
-                best.offer_if(true, triangle[lane], t[lane], u[lane], v[lane]);
+                best.offer(triangle[lane], t[lane], u[lane], v[lane]);
             }
         }
     }
@@ -327,14 +327,7 @@ mod tests {
     /// range's ends, shared edges and vertices (the f64 redo), and axis-aligned rays.
     #[test]
     fn block_lanes_equal_the_scalar_test() {
-        let mut state = 0x9e37_79b9_u32;
-        let mut next = move || {
-            // xorshift32: enough spread for geometry, no dependency on the seeding scheme.
-            state ^= state << 13;
-            state ^= state >> 17;
-            state ^= state << 5;
-            (state as f32 / u32::MAX as f32) * 2.0 - 1.0
-        };
+        let mut next = crate::raycast::xorshift_unit(0x9e37_79b9);
         let mut hits = 0;
         for i in 0..20_000 {
             let origin = Vec3::new(next(), next(), next()) * 10.0;

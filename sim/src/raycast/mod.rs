@@ -22,6 +22,18 @@
 //! # Ok::<(), bronchosim::raycast::RaycastError>(())
 //! ```
 
+#[cfg(test)]
+/// Uniform numbers in `[-1, 1]` from a xorshift32 stream seeded with `state`: enough spread for
+/// the geometry of the bit-exactness tests, with no dependency on the seeding scheme.
+pub(crate) fn xorshift_unit(mut state: u32) -> impl FnMut() -> f32 {
+    move || {
+        state ^= state << 13;
+        state ^= state >> 17;
+        state ^= state << 5;
+        (state as f32 / u32::MAX as f32) * 2.0 - 1.0
+    }
+}
+
 mod batch;
 mod block;
 mod bvh;

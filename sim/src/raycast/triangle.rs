@@ -133,7 +133,6 @@ impl RayShear {
         let e_v = ax * cy - ay * cx;
         let e_w = bx * ay - by * ax;
         // On an edge in f32: redo the edge functions in f64 so the decision is exact enough.
-        // Rare, so the branch predicts well even where hits do not.
         if e_u == 0.0 || e_v == 0.0 || e_w == 0.0 {
             return (
                 (f64::from(cx) * f64::from(by) - f64::from(cy) * f64::from(bx)) as f32,

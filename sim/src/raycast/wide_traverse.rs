@@ -73,8 +73,8 @@ impl Pending {
     }
 }
 
-/// A ray's closest hit so far as plain values (no triangle yet: `u32::MAX`), so that tests
-/// whose hits are unpredictable update it by selects rather than branches.
+/// A ray's closest hit so far as plain values (no triangle yet: `u32::MAX`), updated by selects
+/// rather than branches.
 #[derive(Clone, Copy, Debug)]
 pub(super) struct BestHit {
     /// Ray parameter of the hit (the clip range's far end before any hit).
@@ -96,11 +96,11 @@ impl BestHit {
         }
     }
 
-    /// Takes the hit of `triangle` at `t` when `hit` and it is the closest so far: nearer, or
-    /// as near and of a lower source index (the tie rule of every closest-hit query).
+    /// Takes the hit of `triangle` at `t` when it is the closest so far: nearer, or as near and
+    /// of a lower source index (the tie rule of every closest-hit query).
     #[inline(always)]
-    pub fn offer_if(&mut self, hit: bool, triangle: u32, t: f32, u: f32, v: f32) {
-        let take = hit & ((t < self.t) | ((t == self.t) & (triangle < self.triangle)));
+    pub fn offer(&mut self, triangle: u32, t: f32, u: f32, v: f32) {
+        let take = (t < self.t) | ((t == self.t) & (triangle < self.triangle));
         self.t = if take { t } else { self.t };
         self.triangle = if take { triangle } else { self.triangle };
         self.u = if take { u } else { self.u };

@@ -3,9 +3,9 @@
 //! Both find each pixel's closest hit with the BVH and the watertight ray/triangle test. A frame
 //! of 80×80 pixels or more (`PRIMARY_MIN_PIXELS`) walks the tree once for all its rays
 //! ([`Bvh::primary_hits`](crate::raycast::Bvh::primary_hits)); smaller frames cast 4×4 packets,
-//! and the tracker's small grids walk the tree once with lists of rays
-//! ([`Bvh::intersect_batch`](crate::raycast::Bvh::intersect_batch)). All three give the same hits
-//! bit for bit.
+//! and the tracker's fast path ([`DepthRenderer`], one thread, any size) walks the tree once with
+//! lists of rays ([`Bvh::intersect_batch`](crate::raycast::Bvh::intersect_batch)). All three give
+//! the same hits bit for bit.
 
 use glam::{Mat3, Vec3};
 use rayon::prelude::*;
